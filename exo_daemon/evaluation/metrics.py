@@ -150,3 +150,90 @@ def gvf_nrmse(
         with np.errstate(invalid="ignore", divide="ignore"):
             out[cols] = np.where(sd > floor, rmse / sd, math.nan)
     return out
+
+
+def per_class_recall(pred: ArrayLike, labels: ArrayLike, n_classes: int) -> FloatArray:
+    """Per-class recall, TP / (TP + FN) over labeled ticks; NaN for an absent class.
+
+    The same quantity as :func:`per_class_accuracy` (the paper's name for it), under its usual name.
+    """
+    return per_class_accuracy(pred, labels, n_classes)
+
+
+def balanced_accuracy(pred: ArrayLike, labels: ArrayLike, n_classes: int) -> float:
+    """Mean recall over the classes present in the labels (Brodersen et al. 2010, balanced accuracy).
+
+    Unlabeled ticks are ignored; NaN when no tick is labeled.
+    """
+    recall = per_class_accuracy(pred, labels, n_classes)
+    present = np.isfinite(recall)
+    return float(recall[present].mean()) if present.any() else math.nan
+
+
+def _streams(modes: ArrayLike, labels: ArrayLike) -> tuple[IntArray, IntArray]:
+    m = np.asarray(modes, dtype=np.int64).ravel()
+    y = np.asarray(labels, dtype=np.int64).ravel()
+    if m.shape != y.shape:
+        raise ValueError(f"modes and labels differ in length: {m.size} vs {y.size}")
+    return m, y
+
+
+def _true_changes(y: IntArray) -> IntArray:
+    """Ticks t > 0 with ``y[t-1] != y[t]``, both labeled."""
+    prev, cur = y[:-1], y[1:]
+    return np.flatnonzero((prev != cur) & (prev != UNLABELED) & (cur != UNLABELED)) + 1
+
+
+def transition_latencies_s(modes: ArrayLike, labels: ArrayLike, rate_hz: float) -> FloatArray:
+    """Per true terrain change, the seconds from the change until the mode first equals the new terrain.
+
+    A true change is a tick t with ``labels[t-1] != labels[t]``, both labeled. The search for tick
+    ``k >= t`` with ``modes[k] == labels[t]`` runs up to (not including) the next tick labeled with a
+    different terrain (the next true change, or a relabel across unlabeled ticks); the latency is
+    ``(k - t) / rate_hz``, NaN if the mode never reaches the terrain within that span.
+    """
+    if not rate_hz > 0.0:
+        raise ValueError(f"rate_hz must be > 0; got {rate_hz}")
+    m, y = _streams(modes, labels)
+    changes = _true_changes(y)
+    out = np.full(changes.size, math.nan)
+    for i, t in enumerate(changes):
+        rest = y[t:]
+        other = np.flatnonzero((rest != y[t]) & (rest != UNLABELED))
+        end = t + (int(other[0]) if other.size else rest.size)
+        hit = np.flatnonzero(m[t:end] == y[t])
+        if hit.size:
+            out[i] = hit[0] / rate_hz
+    return out
+
+
+def median_transition_latency_s(modes: ArrayLike, labels: ArrayLike, rate_hz: float) -> float:
+    """Median of :func:`transition_latencies_s` over the transitions reached; NaN if none was reached."""
+    lat = transition_latencies_s(modes, labels, rate_hz)
+    lat = lat[np.isfinite(lat)]
+    return float(np.median(lat)) if lat.size else math.nan
+
+
+def transitions_reached(modes: ArrayLike, labels: ArrayLike) -> float:
+    """Fraction of true terrain changes whose new terrain the mode reaches before the next change
+    (:func:`transition_latencies_s` finite); NaN if the labels never change."""
+    lat = transition_latencies_s(modes, labels, 1.0)
+    return float(np.mean(np.isfinite(lat))) if lat.size else math.nan
+
+
+def false_switches_per_min(modes: ArrayLike, labels: ArrayLike, rate_hz: float) -> float:
+    """Switches into a wrong terrain per minute: ticks t > 0 with ``modes[t] != modes[t-1]`` and
+    ``modes[t] != labels[t]``, over the recording length ``T / rate_hz / 60``.
+
+    Only labeled ticks are judged, and only labeled ticks count toward the length (for a fully labeled
+    recording the length is ``T / rate_hz / 60`` exactly); NaN when no tick is labeled.
+    """
+    if not rate_hz > 0.0:
+        raise ValueError(f"rate_hz must be > 0; got {rate_hz}")
+    m, y = _streams(modes, labels)
+    labeled = y != UNLABELED
+    n_labeled = int(labeled.sum())
+    if n_labeled == 0:
+        return math.nan
+    wrong = (m[1:] != m[:-1]) & (m[1:] != y[1:]) & labeled[1:]
+    return float(wrong.sum()) / (n_labeled / rate_hz / 60.0)

@@ -98,3 +98,120 @@ def test_nrmse_mixed_gammas_and_constant_signal() -> None:
     assert out[1] == pytest.approx(np.sqrt(np.mean(t1**2)) / t1.std())
     with pytest.raises(ValueError):
         m.gvf_nrmse(pred, z, [0.5])
+
+
+def _balanced_reference(pred: np.ndarray, labels: np.ndarray) -> float:
+    recalls = []
+    for c in sorted(set(labels.tolist()) - {-1}):
+        ticks = [i for i in range(labels.size) if labels[i] == c]
+        recalls.append(sum(pred[i] == c for i in ticks) / len(ticks))
+    return sum(recalls) / len(recalls)
+
+
+def test_balanced_accuracy_hand_cases() -> None:
+    # Recall 1 on terrain 0 and 0 on terrain 1: balanced 0.5 where plain accuracy is 0.75.
+    assert m.balanced_accuracy([0, 0, 0, 0], [0, 0, 0, 1], 3) == pytest.approx(0.5)
+    assert m.accuracy([0, 0, 0, 0], [0, 0, 0, 1]) == pytest.approx(0.75)
+    # A class predicted but never labeled does not enter the mean; unlabeled ticks are ignored.
+    assert m.balanced_accuracy([0, 1, 2], [0, 0, -1], 3) == pytest.approx(0.5)
+    assert math.isnan(m.balanced_accuracy([0, 1], [-1, -1], 3))
+
+
+@pytest.mark.filterwarnings("ignore:y_pred contains classes not in y_true")
+def test_balanced_accuracy_matches_references() -> None:
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        labels = rng.integers(-1, 5, 300)
+        labels[labels == 3] = 4  # one class absent from the labels
+        pred = np.where(rng.random(300) < 0.6, labels, rng.integers(0, 5, 300)).clip(0)
+        got = m.balanced_accuracy(pred, labels, 5)
+        assert got == pytest.approx(_balanced_reference(pred, labels))
+        try:
+            from sklearn.metrics import balanced_accuracy_score
+        except ImportError:
+            continue
+        keep = labels >= 0
+        assert got == pytest.approx(balanced_accuracy_score(labels[keep], pred[keep]))
+
+
+def test_per_class_recall_is_per_class_accuracy() -> None:
+    pred, labels = [0, 1, 1, 2, 0], [0, 0, 1, 1, -1]
+    rec = m.per_class_recall(pred, labels, 3)
+    np.testing.assert_allclose(rec[:2], [0.5, 0.5])
+    assert math.isnan(rec[2])
+    np.testing.assert_array_equal(rec, m.per_class_accuracy(pred, labels, 3))
+
+
+def test_transition_latencies_hand_case() -> None:
+    labels = [0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 0, 0]
+    modes = [0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 0, 0]
+    # 0→1 at tick 3, reached at 5 (0.2 s); 1→2 at 7, never reached; 2→0 at 10, already there (0 s).
+    lat = m.transition_latencies_s(modes, labels, 10.0)
+    np.testing.assert_allclose(lat, [0.2, math.nan, 0.0])
+    assert m.median_transition_latency_s(modes, labels, 10.0) == pytest.approx(0.1)
+    assert m.transitions_reached(modes, labels) == pytest.approx(2 / 3)
+
+
+def test_transition_search_stops_at_the_next_change() -> None:
+    labels = [0, 0, 1, 1, 0, 0]
+    modes = [0, 0, 0, 0, 1, 0]
+    # The mode reaches 1 only at tick 4, after the terrain has changed back to 0: not reached.
+    np.testing.assert_allclose(m.transition_latencies_s(modes, labels, 10.0), [math.nan, 0.1])
+    # An unlabeled gap neither makes a true change nor ends the span; a relabel across one does.
+    np.testing.assert_allclose(m.transition_latencies_s([0, 0, 0, 1], [0, 1, -1, 1], 2.0), [1.0])
+    gap = m.transition_latencies_s([0, 0, 0, 0, 0, 0, 1, 1], [0, 0, 1, 1, -1, -1, 2, 2], 10.0)
+    np.testing.assert_allclose(gap, [math.nan])
+
+
+def test_transitions_none_or_unreached() -> None:
+    labels = [-1, -1, 0, 0, -1, 1, 1]  # no two adjacent labeled ticks differ
+    assert m.transition_latencies_s([0] * 7, labels, 33.0).size == 0
+    assert math.isnan(m.median_transition_latency_s([0] * 7, labels, 33.0))
+    assert math.isnan(m.transitions_reached([0] * 7, labels))
+    assert math.isnan(m.median_transition_latency_s([0, 0, 0], [0, 1, 1], 33.0))
+    assert m.transitions_reached([0, 0, 0], [0, 1, 1]) == 0.0
+    with pytest.raises(ValueError, match="differ in length"):
+        m.transition_latencies_s([0, 1], [0], 33.0)
+    with pytest.raises(ValueError, match="rate_hz"):
+        m.transition_latencies_s([0], [0], 0.0)
+
+
+def _latency_reference(modes: np.ndarray, labels: np.ndarray, rate_hz: float) -> list[float]:
+    out = []
+    for t in range(1, labels.size):
+        if labels[t - 1] == -1 or labels[t] == -1 or labels[t - 1] == labels[t]:
+            continue
+        found = math.nan
+        k = t
+        while k < labels.size and labels[k] in (-1, labels[t]):
+            if modes[k] == labels[t]:
+                found = (k - t) / rate_hz
+                break
+            k += 1
+        out.append(found)
+    return out
+
+
+def test_transition_latencies_match_loop() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        labels = np.repeat(rng.integers(-1, 4, 25), rng.integers(1, 12, 25))
+        modes = np.repeat(rng.integers(0, 4, 40), rng.integers(1, 10, 40))[: labels.size]
+        modes = np.pad(modes, (0, labels.size - modes.size), mode="edge")
+        np.testing.assert_allclose(
+            m.transition_latencies_s(modes, labels, 33.0), _latency_reference(modes, labels, 33.0)
+        )
+
+
+def test_false_switches_per_min_hand_case() -> None:
+    modes = [0, 0, 1, 1, 0, 0, 2, 2, 2, 1, 1, 1]
+    labels = [0, 0, 1, 1, 1, 1, 1, 1, 2, 2, 2, 2]
+    # Switches at ticks 2 (right), 4, 6 and 9 (wrong): 3 wrong switches in 12 ticks at 2 Hz = 0.1 min.
+    assert m.false_switches_per_min(modes, labels, 2.0) == pytest.approx(30.0)
+    # Unlabeled ticks are not judged and do not count toward the length: 2 wrong in 0.05 min.
+    part = [-1] * 6 + labels[6:]
+    assert m.false_switches_per_min(modes, part, 2.0) == pytest.approx(40.0)
+    assert m.false_switches_per_min([1, 1, 1], [0, 0, 0], 2.0) == 0.0  # wrong but never switching
+    assert math.isnan(m.false_switches_per_min([0, 1], [-1, -1], 2.0))
+    with pytest.raises(ValueError, match="differ in length"):
+        m.false_switches_per_min([0, 1], [0], 2.0)
