@@ -7,8 +7,10 @@ meta and every tensor's name, dtype, shape and bytes. No pickle anywhere.
 Save is atomic (temp file in the same directory → write, fsync → rename → fsync the directory) and
 keeps the previous ``keep − 1`` checkpoints, so a crash or a full disk never leaves nothing loadable.
 Load walks from the newest file back, refusing any that is corrupted, truncated, hash- or
-config-mismatched, writable by group or others or owned by another user, and says why
-(:class:`LoadResult`). Saving does file I/O and fsyncs: call it off the control tick (a writer
+config-mismatched, writable by group or others or owned by another user, or whose meta is not the
+object this format writes (not an object, keys missing, wrong types, another montage), and names why:
+each refusal is a :class:`CheckpointRefused` with a short ``code`` (:data:`REFUSAL_CODES`), reported in
+:attr:`LoadResult.reasons` as ``"<file>: [<code>] <detail>"``. Nothing in loading raises to the caller. Saving does file I/O and fsyncs: call it off the control tick (a writer
 thread), DESIGN.md §4 (logging in the loop stalls it).
 """
 
@@ -23,6 +25,7 @@ import re
 import stat
 import struct
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -41,6 +44,74 @@ _HASH_KEY = "exo_sha256"
 _RESERVED = ("format_version", "created_unix", "seq")
 
 Status = Literal["restored", "fell_back_to_previous", "fresh_start"]
+
+# What the store itself writes into every meta, and the JSON type each must have.
+STORE_META: dict[str, tuple[type, ...]] = {
+    "format_version": (int,),
+    "created_unix": (int, float),
+    "seq": (int,),
+    "config_digest": (str,),
+}
+REFUSAL_CODES = (
+    "unsafe_file",  # symlink, group/world-writable, another owner
+    "unreadable",  # I/O error, too short, header not JSON, not a safetensors file of ours
+    "corrupted",  # tensors unreadable or the content hash does not match
+    "bad_meta",  # meta is not JSON, or not a JSON object
+    "missing_keys",  # a key the store or the daemon writes is absent
+    "wrong_types",  # a key holds another JSON type (or a negative counter)
+    "format_version",  # a format this code does not read
+    "wrong_montage",  # written for another signal montage
+    "config_digest",  # written for another configuration of the learned state
+    "unusable",  # verified, but the pipeline refused its arrays
+)
+
+
+class CheckpointRefused(ValueError):
+    """One checkpoint file is not used; ``code`` (one of :data:`REFUSAL_CODES`) names why."""
+
+    def __init__(self, code: str, detail: str) -> None:
+        super().__init__(f"[{code}] {detail}")
+        self.code = code
+        self.detail = detail
+
+
+def _type_name(value: object) -> str:
+    return {bool: "boolean", int: "integer", float: "number", str: "string", list: "array"}.get(
+        type(value),
+        "object" if isinstance(value, dict) else "null" if value is None else type(value).__name__,
+    )
+
+
+def check_meta(
+    meta: object, schema: dict[str, tuple[type, ...]], expected_montage: str | None = None
+) -> dict[str, Any]:
+    """``meta`` as a dict if it is an object holding every key of ``schema`` with its JSON type.
+
+    JSON ``true``/``false`` are not integers here; integer counters must be >= 0. Raises
+    :class:`CheckpointRefused` (bad_meta, missing_keys, wrong_types, format_version, wrong_montage).
+    """
+    if not isinstance(meta, dict):
+        raise CheckpointRefused("bad_meta", f"meta is a JSON {_type_name(meta)}, not an object")
+    missing = sorted(k for k in schema if k not in meta)
+    if missing:
+        raise CheckpointRefused("missing_keys", f"meta lacks {', '.join(missing)}")
+    for key, types in schema.items():
+        value = meta[key]
+        if isinstance(value, bool) or not isinstance(value, types):
+            want = " or ".join(_type_name(t()) for t in types)
+            raise CheckpointRefused("wrong_types", f"meta {key!r} is a {_type_name(value)}, expected {want}")
+        if isinstance(value, int) and value < 0:
+            raise CheckpointRefused("wrong_types", f"meta {key!r} is negative ({value})")
+    if "format_version" in schema and meta["format_version"] != FORMAT_VERSION:
+        raise CheckpointRefused(
+            "format_version", f"format version {meta['format_version']}, this code reads {FORMAT_VERSION}"
+        )
+    if expected_montage is not None and "montage" in meta and meta["montage"] != expected_montage:
+        raise CheckpointRefused(
+            "wrong_montage",
+            f"written for montage {str(meta['montage'])[:40]!r}, running {expected_montage!r}",
+        )
+    return meta
 
 
 class CheckpointError(Exception):
@@ -120,11 +191,16 @@ def _fsync_dir(directory: Path) -> None:
 class CheckpointStore:
     """Checkpoints in ``directory``, newest ``keep`` retained (``keep >= 2`` so a fallback exists)."""
 
-    def __init__(self, directory: str | Path, keep: int = 2) -> None:
+    def __init__(
+        self, directory: str | Path, keep: int = 2, meta_schema: dict[str, tuple[type, ...]] | None = None
+    ) -> None:
+        """``meta_schema``: keys (and JSON types) the writer puts in every meta, beyond the store's own
+        (:data:`STORE_META`); a file whose meta lacks one or holds another type is refused."""
         if keep < 1:
             raise ValueError(f"keep must be >= 1; got {keep}")
         self.directory = Path(directory)
         self.keep = keep
+        self.meta_schema = {**STORE_META, **(meta_schema or {})}
 
     def checkpoints(self) -> list[Path]:
         """Checkpoint files, newest first (temp files are never listed)."""
@@ -203,65 +279,98 @@ class CheckpointStore:
             except OSError as err:
                 log.warning("cannot remove old checkpoint %s: %s", old, err)
 
-    def _read_one(self, path: Path, expected_digest: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        """Load and verify one file; any problem raises ValueError/OSError with a readable message."""
-        st = path.lstat()
+    def _read_one(
+        self, path: Path, expected_digest: str, expected_montage: str | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Load and verify one file; any problem raises :class:`CheckpointRefused` naming it."""
+        try:
+            st = path.lstat()
+        except OSError as err:
+            raise CheckpointRefused("unreadable", str(err)) from None
         if stat.S_ISLNK(st.st_mode):
-            raise ValueError("is a symbolic link: refused (checkpoints are regular files)")
+            raise CheckpointRefused(
+                "unsafe_file", "is a symbolic link: refused (checkpoints are regular files)"
+            )
         fix = f"if it is trusted: chmod 600 {path}"  # save() writes 0600; anything else was changed
         if st.st_mode & stat.S_IWOTH:
-            raise ValueError(
-                f"unsafe permissions {stat.filemode(st.st_mode)} (world-writable): refused; {fix}"
+            raise CheckpointRefused(
+                "unsafe_file",
+                f"unsafe permissions {stat.filemode(st.st_mode)} (world-writable): refused; {fix}",
             )
         if st.st_mode & stat.S_IWGRP:
-            raise ValueError(
-                f"unsafe permissions {stat.filemode(st.st_mode)} (group-writable): refused; {fix}"
+            raise CheckpointRefused(
+                "unsafe_file",
+                f"unsafe permissions {stat.filemode(st.st_mode)} (group-writable): refused; {fix}",
             )
         if st.st_uid not in (0, os.geteuid()):
-            raise ValueError(
+            raise CheckpointRefused(
+                "unsafe_file",
                 f"owned by uid {st.st_uid}, not this daemon's user (uid {os.geteuid()}): refused; "
-                f"if it is trusted: chown {os.geteuid()} {path}"
+                f"if it is trusted: chown {os.geteuid()} {path}",
             )
-        data = path.read_bytes()
-        md = _header_metadata(data)
+        try:
+            data = path.read_bytes()
+            md = _header_metadata(data)
+        except (OSError, ValueError, UnicodeDecodeError, RecursionError) as err:
+            raise CheckpointRefused("unreadable", str(err)) from None
         meta_json, stored_hash = md.get(_META_KEY), md.get(_HASH_KEY)
         if not isinstance(meta_json, str) or not isinstance(stored_hash, str):
-            raise ValueError("header lacks exo-daemon meta or hash")
+            raise CheckpointRefused("unreadable", "header lacks exo-daemon meta or hash")
         try:
             arrays = st_load(data)
         except Exception as err:  # safetensors' own error type for a malformed body
-            raise ValueError(f"unreadable tensors: {err}") from None
+            raise CheckpointRefused("corrupted", f"unreadable tensors: {err}") from None
         if content_hash(meta_json, arrays) != stored_hash:
-            raise ValueError("content hash mismatch (corrupted)")
-        meta = json.loads(meta_json)
-        if not isinstance(meta, dict) or meta.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"unsupported format version {meta.get('format_version')!r}")
-        if meta.get("config_digest") != expected_digest:
-            raise ValueError(
-                f"config digest {str(meta.get('config_digest'))[:12]}… differs from the running "
-                f"config {expected_digest[:12]}…"
+            raise CheckpointRefused("corrupted", "content hash mismatch")
+        try:
+            raw = json.loads(meta_json)
+        except (ValueError, RecursionError) as err:
+            raise CheckpointRefused("bad_meta", f"meta is not JSON: {err}") from None
+        meta = check_meta(raw, self.meta_schema, expected_montage)
+        if meta["config_digest"] != expected_digest:
+            raise CheckpointRefused(
+                "config_digest",
+                f"config digest {meta['config_digest'][:12]}… differs from the running "
+                f"config {expected_digest[:12]}…",
             )
         return arrays, meta
 
-    def load_latest(self, expected_config_digest: str) -> LoadResult:
-        """The newest valid checkpoint for this config, else the previous one, else a fresh start."""
-        reasons: list[str] = []
+    def valid(
+        self, expected_config_digest: str, reasons: list[str], expected_montage: str | None = None
+    ) -> Iterator[tuple[Path, dict[str, np.ndarray], dict[str, Any]]]:
+        """Every verified checkpoint for this config, newest first; each refused one appends to ``reasons``.
+
+        The caller may refuse a yielded one too (its arrays do not fit) and go on to the next.
+        """
         if self.directory.is_dir() and self.directory.stat().st_mode & stat.S_IWOTH:
-            reasons.append(f"{self.directory}: directory is world-writable: all checkpoints refused")
-            log.error("checkpoint: %s; fresh start", reasons[-1])
-            return LoadResult({}, {}, None, "fresh_start", reasons)
-        paths = self.checkpoints()
-        for i, path in enumerate(paths):
+            reasons.append(
+                f"{self.directory}: [unsafe_file] directory is world-writable: all checkpoints refused"
+            )
+            log.error("checkpoint: %s", reasons[-1])
+            return
+        try:
+            paths = self.checkpoints()
+        except OSError as err:
+            reasons.append(f"{self.directory}: [unreadable] {err}")
+            log.error("checkpoint: %s", reasons[-1])
+            return
+        if not paths:
+            reasons.append(f"no checkpoint in {self.directory}")
+        for path in paths:
             try:
-                arrays, meta = self._read_one(path, expected_config_digest)
-            except (OSError, ValueError, UnicodeDecodeError) as err:
+                arrays, meta = self._read_one(path, expected_config_digest, expected_montage)
+            except CheckpointRefused as err:
                 reasons.append(f"{path.name}: {err}")
                 log.warning("checkpoint %s refused: %s", path, err)
                 continue
-            status: Status = "restored" if i == 0 else "fell_back_to_previous"
+            yield path, arrays, meta
+
+    def load_latest(self, expected_config_digest: str, expected_montage: str | None = None) -> LoadResult:
+        """The newest valid checkpoint for this config, else the previous one, else a fresh start."""
+        reasons: list[str] = []
+        for path, arrays, meta in self.valid(expected_config_digest, reasons, expected_montage):
+            status: Status = "fell_back_to_previous" if reasons else "restored"
             log.info("checkpoint %s: %s (seq %s)", status, path, meta.get("seq"))
             return LoadResult(arrays, meta, path, status, reasons)
-        if not paths:
-            reasons.append(f"no checkpoint in {self.directory}")
         log.warning("checkpoint: fresh start (%s)", "; ".join(reasons))
         return LoadResult({}, {}, None, "fresh_start", reasons)

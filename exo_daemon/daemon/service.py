@@ -48,6 +48,15 @@ class Ingest(Protocol):
     def close(self) -> None: ...
 
 
+# What the daemon writes into every checkpoint meta (beyond the store's own keys), with JSON types.
+DAEMON_META: dict[str, tuple[type, ...]] = {
+    "montage": (str,),
+    "ticks": (int,),
+    "learner_updates": (int,),
+    "model_version": (int,),
+}
+
+
 def model_digest(config: Config) -> str:
     """Digest of what learned state depends on (montage, terrains, features, GVFs, nets, learner)."""
     m = to_mapping(config)
@@ -148,6 +157,8 @@ class Daemon:
         self.loop = FixedRateLoop(clock, config.loop.rate_hz)
         self.watchdog = Watchdog(self.notifier, watchdog_interval(), now=clock.now)
         self.store = store
+        if store is not None:  # refuse a checkpoint whose meta lacks what this daemon writes
+            store.meta_schema = {**DAEMON_META, **store.meta_schema}
         self.writer = CheckpointWriter(store) if store is not None else None
         self.counters = Counters()
         self.restore_status = "fresh_start"
@@ -167,24 +178,50 @@ class Daemon:
     # --- start-up ------------------------------------------------------------------------------------
 
     def restore(self) -> str:
-        """Load the newest consistent checkpoint; a bad one falls back (previous, then fresh) and says why."""
+        """The fallback chain: the newest usable checkpoint, else an older one, else no checkpoint.
+
+        A checkpoint is usable when the store verifies it (hash, meta, montage, config digest) and the
+        pipeline accepts its arrays; each refusal is logged with its reason. When none is usable,
+        :meth:`_start_without_checkpoint` decides what the model starts from. Never raises: a bad file
+        on disk must not turn into a crash loop under ``Restart=on-failure``.
+        """
         if self.store is None:
-            return self.restore_status
-        existed = bool(self.store.checkpoints())
-        result = self.store.load_latest(self._model_digest)
-        self.restore_reasons = list(result.reasons)
-        if result.status != "fresh_start":
-            try:
-                self.pipeline.load_state_arrays(result.arrays)
-                self.restore_status = result.status
-                log.info("restored learned state from %s (%s)", result.path, result.status)
-            except ValueError as err:
-                self.pipeline = Pipeline(self.config)
-                self.restore_status = "fresh_start"
-                self.restore_reasons.append(f"{result.path}: {err}")
-        if self.restore_status == "fresh_start" and existed:
-            self.restore_failed = True
-            log.error("no checkpoint could be restored, starting fresh: %s", "; ".join(self.restore_reasons))
+            return self._start_without_checkpoint("no checkpoint store configured")
+        reasons: list[str] = []
+        existed = False
+        try:
+            existed = bool(self.store.checkpoints())
+            for path, arrays, meta in self.store.valid(self._model_digest, reasons, self.config.montage.name):
+                try:
+                    self.pipeline.load_state_arrays(arrays)
+                except Exception as err:  # the arrays are untrusted input, whatever they raise
+                    self.pipeline = Pipeline(self.config)  # a partial load leaves nothing behind
+                    reasons.append(f"{path.name}: [unusable] {type(err).__name__}: {err}")
+                    log.warning("checkpoint %s refused: %s", path, reasons[-1])
+                    continue
+                self.restore_status = "fell_back_to_previous" if reasons else "restored"
+                self.restore_reasons = reasons
+                if reasons:
+                    log.warning(
+                        "checkpoint: fell back to %s (seq %s): %s", path, meta["seq"], "; ".join(reasons)
+                    )
+                else:
+                    log.info("restored learned state from %s (seq %s)", path, meta["seq"])
+                return self.restore_status
+        except Exception as err:  # the store itself failed (I/O): treat as no usable checkpoint
+            reasons.append(f"{self.store.directory}: [unreadable] {type(err).__name__}: {err}")
+        self.restore_reasons = reasons
+        self.restore_failed = existed
+        return self._start_without_checkpoint("; ".join(reasons) or "no checkpoint")
+
+    def _start_without_checkpoint(self, reason: str) -> str:
+        """The one place the daemon starts with no usable checkpoint (``reason`` says why; logged).
+
+        The model starts fresh (the pipeline as built from the config).
+        """
+        self.restore_status = "fresh_start"
+        level = logging.ERROR if self.restore_failed else logging.INFO
+        log.log(level, "no usable checkpoint, starting fresh: %s", reason)
         return self.restore_status
 
     def start(self) -> None:
@@ -299,6 +336,7 @@ class Daemon:
         unit = p.policies[p.deployed]
         return {
             "config_digest": self._model_digest,
+            "montage": self.config.montage.name,
             "ticks": p.tick,
             "learner_updates": unit.learner.updates,
             "model_version": unit.version,

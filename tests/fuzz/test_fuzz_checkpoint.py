@@ -4,7 +4,11 @@
    a forged header length, random bytes, meta edits re-signed with a valid hash) next to a good previous
    one: it never raises, never starts fresh, and what it restores is bit-identical to a file that was
    written — the mutated one only when its content is intact, otherwise the previous.
-2. ``Pipeline.load_state_arrays`` on a mutated arrays dict (a SMALL config: 200 prototypes): it raises
+2. ``load_latest`` under the daemon's meta schema on a newest file whose meta JSON (validly signed) is
+   anything: any JSON value, the good meta with keys dropped or replaced by any JSON, or not JSON. It
+   never raises; it uses the file only when every key the daemon reads holds its type, else falls back
+   to the previous one with a named reason.
+3. ``Pipeline.load_state_arrays`` on a mutated arrays dict (a SMALL config: 200 prototypes): it raises
    ValueError or restores a state the pipeline then runs and learns on without an exception.
 """
 
@@ -12,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import json
+import re
 import shutil
 import struct
 import tempfile
@@ -23,10 +28,11 @@ import pytest
 from fuzz_common import FUZZ
 from hypothesis import given
 from hypothesis import strategies as st
+from safetensors.numpy import save as st_save
 
 from exo_daemon.config import Config, config_from_dict
-from exo_daemon.daemon.checkpoint import CheckpointStore, content_hash
-from exo_daemon.daemon.service import model_digest
+from exo_daemon.daemon.checkpoint import FORMAT_VERSION, REFUSAL_CODES, CheckpointStore, content_hash
+from exo_daemon.daemon.service import DAEMON_META, model_digest
 from exo_daemon.pipeline import Pipeline
 from exo_daemon.sample_set import SampleSet
 
@@ -230,3 +236,81 @@ def test_mutated_arrays_raise_value_error_or_restore_a_working_pipeline(blob: by
             assert "finite" in str(err)
             continue
         assert result.probs.shape == (len(config.terrains),)
+
+
+# --- the meta JSON: any JSON value, re-signed, under the daemon's own meta schema -------------------
+
+JSON_VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=8),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
+    max_leaves=8,
+)
+META_KEYS = ["format_version", "created_unix", "seq", "config_digest", *DAEMON_META]
+
+
+@functools.cache
+def _daemon_setup() -> tuple[str, dict[str, Any], Arrays, bytes]:
+    """(digest, the good meta the daemon would write, the good arrays, a good previous file's bytes)."""
+    config, digest, _, _, prev_arrays, good_arrays = _setup()
+    meta = {"config_digest": digest, "montage": config.montage.name, "ticks": 45}
+    meta |= {"learner_updates": 45, "model_version": 4}
+    with tempfile.TemporaryDirectory() as d:
+        path = CheckpointStore(d, meta_schema=DAEMON_META).save(prev_arrays, {**meta, "ticks": 30})
+        prev = path.read_bytes()
+    full = {**meta, "format_version": FORMAT_VERSION, "created_unix": 1.5e9, "seq": 2}
+    return digest, full, good_arrays, prev
+
+
+def _signed(meta_json: str, arrays: Arrays) -> bytes:
+    header = {"exo_meta": meta_json, "exo_sha256": content_hash(meta_json, arrays)}
+    return st_save(arrays, metadata=header)
+
+
+@st.composite
+def metas(draw: st.DrawFn) -> str:
+    """The good meta with keys dropped or replaced by any JSON, or any JSON value, or not JSON."""
+    _, good, _, _ = _daemon_setup()
+    kind = draw(st.integers(0, 9))
+    if kind == 0:
+        return json.dumps(draw(JSON_VALUES))
+    if kind == 1:
+        return draw(st.text(max_size=20))
+    meta = dict(good)
+    for key in draw(st.lists(st.sampled_from([*META_KEYS, "extra"]), min_size=1, max_size=3)):
+        if draw(st.booleans()):
+            meta.pop(key, None)
+        else:
+            meta[key] = draw(JSON_VALUES)
+    return json.dumps(meta)
+
+
+@pytest.fixture(scope="module")
+def daemon_ckpt_dir() -> Any:
+    shm = Path("/dev/shm")
+    d = Path(tempfile.mkdtemp(prefix="fuzz-meta-", dir=shm if shm.is_dir() else None))
+    (d / "ckpt-00000001.safetensors").write_bytes(_daemon_setup()[3])
+    yield d
+    shutil.rmtree(d, ignore_errors=True)
+
+
+@FUZZ
+@given(metas())
+def test_any_meta_json_is_used_only_when_well_formed_else_refused_with_a_named_reason(
+    daemon_ckpt_dir: Path, meta_json: str
+) -> None:
+    digest, good, good_arrays, _ = _daemon_setup()
+    (daemon_ckpt_dir / "ckpt-00000002.safetensors").write_bytes(_signed(meta_json, good_arrays))
+    store = CheckpointStore(daemon_ckpt_dir, meta_schema=DAEMON_META)
+    res = store.load_latest(digest, expected_montage=good["montage"])  # never raises
+    if res.status == "restored":
+        meta = json.loads(meta_json)
+        for key in META_KEYS:  # everything the daemon reads is there, with its JSON type
+            assert key in meta and not isinstance(meta[key], bool)
+            assert isinstance(meta[key], str if key in ("config_digest", "montage") else (int, float))
+        assert meta["config_digest"] == digest and meta["montage"] == good["montage"]
+        assert meta["format_version"] == FORMAT_VERSION and _same(res.arrays, good_arrays)
+    else:
+        assert res.status == "fell_back_to_previous", res.reasons
+        assert res.meta["ticks"] == 30 and len(res.reasons) == 1
+        code = re.match(r"ckpt-00000002\.safetensors: \[(\w+)\] ", res.reasons[0])
+        assert code and code.group(1) in REFUSAL_CODES, res.reasons
