@@ -44,10 +44,19 @@ def _run(args: argparse.Namespace) -> int:
 
 def _demo(args: argparse.Namespace) -> int:
     from exo_daemon.daemon.demo import run_demo
+    from exo_daemon.zenoh_link.session import ZenohLinkError
 
-    run_demo(
-        seconds=args.seconds, json_path=args.json, participant=args.participant, warmup_s=args.warmup_seconds
-    )
+    try:
+        run_demo(
+            seconds=args.seconds,
+            json_path=args.json,
+            participant=args.participant,
+            warmup_s=args.warmup_seconds,
+            listen=args.listen,
+        )
+    except ZenohLinkError as err:  # e.g. --listen on a port in use
+        print(f"exo-daemon demo: {err}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -118,6 +127,11 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=300.0,
         help="simulated seconds of walking learned in lockstep before the live run (default 300; 0: untrained)",
+    )
+    p.add_argument(
+        "--listen",
+        metavar="ENDPOINT",
+        help="the daemon's Zenoh endpoint, e.g. tcp/127.0.0.1:7447 (default: a free loopback port; printed)",
     )
     p.set_defaults(func=_demo)
 

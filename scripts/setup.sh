@@ -4,8 +4,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# System packages: systemd-analyze (unit verification), and what the vcan VM needs (DESIGN.md §3).
-APT_PACKAGES=(systemd qemu-system-x86 busybox-static linux-image-amd64 iproute2 kmod openssl)
+# System packages: systemd-analyze (unit verification), what the vcan VM needs (DESIGN.md §3), and
+# chromium for the web dashboard's browser test (tests/dashboard/).
+APT_PACKAGES=(systemd qemu-system-x86 busybox-static linux-image-amd64 iproute2 kmod openssl chromium)
 if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
   missing=()
   for p in "${APT_PACKAGES[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done

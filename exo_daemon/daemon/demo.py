@@ -105,9 +105,10 @@ class SimRig:
         config: Config | None = None,
         premade: bool = False,
         node_phase: float = 0.5,
+        listen: str | None = None,
     ) -> None:
         self.channel = f"exo-sim-{time.monotonic_ns()}"
-        self.endpoint = loopback_endpoint()
+        self.endpoint = listen or loopback_endpoint()  # the Zenoh endpoint watchers connect to
         base = config or default_config()
         self.config = dataclasses.replace(
             base,
@@ -215,12 +216,17 @@ def warm_up(rig: SimRig, seconds: float, participant: int) -> dict[str, Any]:
 
 
 def run_demo(
-    seconds: float = 60.0, json_path: str | None = None, participant: int = 0, warmup_s: float = 300.0
+    seconds: float = 60.0,
+    json_path: str | None = None,
+    participant: int = 0,
+    warmup_s: float = 300.0,
+    listen: str | None = None,
 ) -> dict[str, Any]:
     """Warm up (``warmup_s`` simulated seconds in lockstep), then run the demo for ``seconds`` of real
     time; prints live lines and returns the summary."""
     train_until = seconds * 2.0 / 3.0
-    rig = SimRig(seconds, participant, labels_until_s=train_until)
+    rig = SimRig(seconds, participant, labels_until_s=train_until, listen=listen)
+    print(watch_commands(rig.endpoint, rig.config.zenoh.prefix), flush=True)
     warm = warm_up(rig, warmup_s, participant)
     terrains = rig.config.terrains
     subscriber = _ModeSubscriber(rig.endpoint, rig.config.zenoh.prefix, len(terrains))
@@ -276,6 +282,16 @@ def run_demo(
         Path(json_path).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
         print(f"wrote {json_path}")
     return summary
+
+
+def watch_commands(endpoint: str, prefix: str) -> str:
+    """What the demo prints first: its Zenoh endpoint and the two commands that watch it."""
+    opts = f"--connect {endpoint}" + ("" if prefix == "exo" else f" --prefix {prefix}")
+    return (
+        f"Zenoh: the daemon listens on {endpoint} (key prefix {prefix}; fix it with --listen ENDPOINT).\n"
+        f"Watch it in a terminal:   exo-dashboard {opts}\n"
+        f"or in a browser:          exo-dashboard --web {opts}   (then open http://127.0.0.1:8080/)"
+    )
 
 
 def _is_mode_select(msg: can.Message) -> bool:

@@ -1,10 +1,12 @@
-"""``exo-dashboard``: a terminal view of a running daemon over Zenoh (issue 4, item 7).
+"""``exo-dashboard``: a view of a running daemon over Zenoh, in a terminal or (``--web``) in a browser.
 
 Shows the current terrain and confidence, the terrain probabilities, GVF predictions against the actual
 signals, loop timing, faults and learning progress, and whether the daemon's liveliness token is alive.
 ``--seconds N`` / ``--once`` print one plain-text frame and exit (for scripts and tests); otherwise the
-screen is redrawn with ANSI escapes until Ctrl-C. The session connects only where told, with multicast
-scouting off (DESIGN.md §3). Frames are rendered by the pure :func:`render`.
+screen is redrawn with ANSI escapes until Ctrl-C. ``--web`` serves the same view as a live page instead
+(:mod:`exo_daemon.dashboard.web`). The session connects only where told, with multicast scouting off
+(DESIGN.md §3). Frames are rendered by the pure :func:`render`. Samples whose encoding is not the one
+docs/protocol.md gives for their key are refused and counted, like undecodable ones.
 """
 
 from __future__ import annotations
@@ -20,10 +22,18 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from .config import ConfigError, ZenohConfig
-from .config.schema import ZenohTLSConfig
-from .zenoh_link import protocol as P
-from .zenoh_link.session import ZenohLinkError, open_session
+from ..config import ConfigError, ZenohConfig
+from ..config.schema import ZenohTLSConfig
+from ..zenoh_link import protocol as P
+from ..zenoh_link.session import ZenohLinkError, open_session
+
+# The encoding of each output (docs/protocol.md, "Key expressions and QoS").
+ENCODINGS = {
+    "mode": zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema("exo.mode.v1"),
+    "probs": zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema("exo.probs.v1"),
+    "predictions": zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema("exo.predictions.v1"),
+    "status": zenoh.Encoding.APPLICATION_JSON,
+}
 
 
 @dataclass
@@ -138,17 +148,21 @@ class DashboardClient:
         self._lock = threading.Lock()
         self._session = session
         self._info_tried = 0.0
-        self._entities = [
-            session.declare_subscriber(self.keys.mode, self._on(self._mode)),
-            session.declare_subscriber(self.keys.probs, self._on(self._probs)),
-            session.declare_subscriber(self.keys.predictions, self._on(self._pred)),
-            session.declare_subscriber(self.keys.status, self._on(self._status)),
+        self._entities: list[Any] = [
+            session.declare_subscriber(self.keys.mode, self._on(self._mode, "mode")),
+            session.declare_subscriber(self.keys.probs, self._on(self._probs, "probs")),
+            session.declare_subscriber(self.keys.predictions, self._on(self._pred, "predictions")),
+            session.declare_subscriber(self.keys.status, self._on(self._status, "status")),
             session.liveliness().declare_subscriber(self.keys.alive, self._on_alive, history=True),
         ]
 
-    def _on(self, handle: Any) -> Any:
+    def _on(self, handle: Any, what: str) -> Any:
+        expected = ENCODINGS[what]
+
         def callback(sample: zenoh.Sample) -> None:
             try:
+                if sample.encoding != expected:
+                    raise P.ProtocolError(f"{what}: encoding {sample.encoding}, expected {expected}")
                 with self._lock:
                     handle(sample.payload.to_bytes())
             except P.ProtocolError as err:
@@ -210,7 +224,8 @@ class DashboardClient:
 
 def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(
-        prog="exo-dashboard", description="Terminal view of an exo-daemon over Zenoh."
+        prog="exo-dashboard",
+        description="Terminal view of an exo-daemon over Zenoh; with --web, a live web page instead.",
     )
     ap.add_argument("--connect", action="append", required=True, help="endpoint, e.g. tcp/127.0.0.1:7447")
     ap.add_argument("--prefix", default="exo", help="the daemon's key prefix (default: exo)")
@@ -225,12 +240,34 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     ap.add_argument("--tls-cert", default="", help="TLS: this dashboard's certificate (PEM), for mutual TLS")
     ap.add_argument("--tls-key", default="", help="TLS: this dashboard's private key (PEM), for mutual TLS")
-    return ap.parse_args(argv)
+    ap.add_argument(
+        "--web",
+        action="store_true",
+        help="serve a live web page (HTTP + WebSocket) instead of the terminal view",
+    )
+    ap.add_argument(
+        "--listen",
+        default="127.0.0.1:8080",
+        metavar="HOST:PORT",
+        help="--web: where the page is served (default 127.0.0.1:8080; port 0 picks a free one)",
+    )
+    args = ap.parse_args(argv)
+    if args.web and args.once:
+        ap.error("--once prints a terminal frame; it cannot be combined with --web")
+    return args
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Exit codes: 0 a mode was seen, 1 none was seen (plain-text modes), 2 bad arguments or no session."""
     args = _parse(argv)
+    if args.web:
+        from .web import parse_listen
+
+        try:
+            parse_listen(args.listen)
+        except ValueError as err:
+            print(f"exo-dashboard: {err}", file=sys.stderr)
+            return 2
     try:
         tls = ZenohTLSConfig(ca=args.tls_ca, cert=args.tls_cert, key=args.tls_key, mtls=bool(args.tls_cert))
         cfg = ZenohConfig(mode=args.mode, connect=tuple(args.connect), prefix=args.prefix, tls=tls)
@@ -241,6 +278,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ZenohLinkError, ValueError) as err:
         print(f"exo-dashboard: {err}", file=sys.stderr)
         return 2
+    if args.web:
+        from .web import serve
+
+        try:
+            return serve(session, args.prefix, args.listen, seconds=args.seconds)
+        finally:
+            session.close()
     client = DashboardClient(session, args.prefix)
     try:
         if args.seconds is not None or args.once:
@@ -263,7 +307,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         client.close()
         session.close()
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,0 +1,5 @@
+"""``python -m exo_daemon.dashboard``: the same as ``exo-dashboard``."""
+
+from . import main
+
+raise SystemExit(main())
