@@ -100,7 +100,13 @@ class WebHub(DashboardClient):
         self._label_send = threading.Lock()
         self._stop = threading.Event()
         super().__init__(session, prefix)
-        self._label_pub = session.declare_publisher(self.keys.label, encoding=zenoh.Encoding.APPLICATION_JSON)
+        # Remote destinations only: the match then means "a daemon takes labels from us", not our own
+        # label watcher below (our own presses are recorded when they are sent).
+        self._label_pub = session.declare_publisher(
+            self.keys.label,
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+            allowed_destination=zenoh.Locality.REMOTE,
+        )
         self._entities += [session.declare_subscriber(self.keys.label, self._on_label_seen), self._label_pub]
         self._thread = threading.Thread(target=self._background, name="dashboard-info", daemon=True)
 
@@ -139,13 +145,16 @@ class WebHub(DashboardClient):
     def _on_label_seen(self, sample: zenoh.Sample) -> None:
         try:
             with self._lock:
-                index = P.decode_label(sample.payload.to_bytes(), self.state.terrains)
-                now = time.monotonic()
-                self._labels_seen.append((now, index))
-                while self._labels_seen and self._labels_seen[0][0] < now - TIMELINE_S:
-                    self._labels_seen.popleft()
+                self._label_seen(P.decode_label(sample.payload.to_bytes(), self.state.terrains))
         except P.ProtocolError:
             pass  # someone else's bad label: the daemon counts it, not us
+
+    def _label_seen(self, index: int) -> None:
+        """A label on the label key (another peer's, or ours); holds self._lock."""
+        now = time.monotonic()
+        self._labels_seen.append((now, index))
+        while self._labels_seen and self._labels_seen[0][0] < now - TIMELINE_S:
+            self._labels_seen.popleft()
 
     def _background(self) -> None:
         """Terrain and signal names (until known), the number of Zenoh links, and the health fallback."""
@@ -167,13 +176,15 @@ class WebHub(DashboardClient):
     def _status_from_health(self) -> None:
         """No valid status lately (none sent, or refused): ``<prefix>/query/health`` carries the same
         faults, timing and learning (docs/protocol.md, health JSON), so the page shows those instead."""
+        asked_at = self.state.status_at
         try:
             for reply in self._session.get(self.keys.query("health"), timeout=0.5):
                 if reply.ok is not None:
                     health = P.decode_json(reply.ok.payload.to_bytes(), P.HEALTH_SCHEMA)
                     with self._lock:
-                        self.state.status = {**health, "source": "health"}
-                        self.state.status_at = time.monotonic()
+                        if self.state.status_at == asked_at:  # no status came in meanwhile
+                            self.state.status = {**health, "source": "health"}
+                            self.state.status_at = time.monotonic()
                     return
         except (zenoh.ZError, P.ProtocolError) as err:
             with self._lock:
@@ -315,6 +326,8 @@ class WebHub(DashboardClient):
             self._label_pub.put(json.dumps({"terrain": terrain}))
         except zenoh.ZError as err:
             return self._label_result(terrain, False, f"refused: Zenoh could not send it ({err})")
+        with self._lock:
+            self._label_seen(self.state.terrains.index(terrain))
         if before is None:
             return self._label_result(terrain, None, "sent; the daemon did not confirm it")
         end = time.monotonic() + LABEL_CONFIRM_S
@@ -430,6 +443,7 @@ def _bind(host: str, port: int) -> socket.socket:
     except OSError:
         sock.close()
         raise
+    sock.listen(128)  # connections wait in the backlog until uvicorn takes the socket
     sock.set_inheritable(True)
     return sock
 
