@@ -133,7 +133,8 @@ const plot = { u: null, groups: -1, now: 0, x: [], actual: [], pred: [] };
 
 function makePlot(groups) {
   if (plot.u) plot.u.destroy();
-  const series = [{}, { label: "actual", stroke: "#111", width: 2 }];
+  const ago = (u, v) => (v === null || v === undefined ? "--" : `${(v - plot.now).toFixed(2)} s`);
+  const series = [{ label: "time", value: ago }, { label: "actual", stroke: "#111", width: 2 }];
   for (let g = 0; g < groups; g++) {
     series.push({ label: groups > 1 ? `prediction (GVF group ${g})` : "prediction", stroke: PALETTE[g % PALETTE.length], width: 1.5 });
   }
@@ -183,7 +184,7 @@ function showStatus(msg) {
   const z = s.zenoh || {};
   kvTable("health", [
     ["CAN bus", can.length ? can.join(", ") : (msg.status ? "OK" : "—")],
-    ["safe mode", s.safe_mode === undefined ? "—" : (s.safe_mode ? "yes" : "no")],
+    ["safe mode", (s.safe_mode ?? msg.mode?.safe) === undefined ? "—" : ((s.safe_mode ?? msg.mode.safe) ? "yes" : "no")],
     ["Zenoh links of this dashboard", msg.links === null ? "—" : msg.links],
     ["published / publish errors", `${z.published ?? "—"} / ${z.publish_errors ?? "—"}`],
     ["labels accepted / rejected / rate-limited", `${z.labels_accepted ?? "—"} / ${z.labels_rejected ?? "—"} / ${z.labels_rate_limited ?? "—"}`],
