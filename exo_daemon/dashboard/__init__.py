@@ -231,7 +231,9 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--prefix", default="exo", help="the daemon's key prefix (default: exo)")
     ap.add_argument("--mode", choices=("peer", "client"), default="peer", help="Zenoh session mode")
     group = ap.add_mutually_exclusive_group()
-    group.add_argument("--seconds", type=float, help="listen N seconds, print one plain-text frame, exit")
+    group.add_argument(
+        "--seconds", type=float, help="listen N seconds, print one plain-text frame, exit (--web: serve N s)"
+    )
     group.add_argument("--once", action="store_true", help="print one frame as soon as a mode arrives")
     ap.add_argument("--timeout", type=float, default=10.0, help="--once: give up after N seconds")
     ap.add_argument("--refresh", type=float, default=5.0, help="interactive redraws per second")

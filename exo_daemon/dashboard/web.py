@@ -359,6 +359,7 @@ class _Browser:
     cursor: int = 0
     answers: list[dict[str, Any]] = field(default_factory=list)
     tasks: set[asyncio.Task[Any]] = field(default_factory=set)
+    label_pending: bool = False
 
 
 def _same_origin(ws: WebSocket) -> bool:
@@ -387,7 +388,15 @@ async def _on_message(hub: WebHub, browser: _Browser, msg: Any) -> None:
     if msg.get("type") == "signal" and isinstance(msg.get("index"), int):
         browser.signal, browser.cursor = msg["index"], 0
     elif msg.get("type") == "label" and isinstance(msg.get("terrain"), str):
-        answer = await asyncio.to_thread(hub.send_label, msg["terrain"])
+        if browser.label_pending:  # one label at a time per browser: presses never pile up
+            text = "not sent: the previous label is still being confirmed"
+            browser.answers.append(WebHub._label_result(msg["terrain"], False, text))
+            return
+        browser.label_pending = True
+        try:
+            answer = await asyncio.to_thread(hub.send_label, msg["terrain"])
+        finally:
+            browser.label_pending = False
         browser.answers.append(answer)
 
 
