@@ -24,13 +24,15 @@ import pytest
 import zenoh
 
 from exo_daemon.config import ZenohConfig
+from exo_daemon.daemon.demo import DEMO_SEGMENT_S
 from exo_daemon.zenoh_link import protocol as P
 from exo_daemon.zenoh_link.session import loopback_endpoint, open_session
 
 from .conftest import ARTIFACTS, CHROMIUM_ARGS, Child, start_child, start_web_dashboard, wait_until
 
-DEMO_S = 90  # long enough for every check, in the demo's labelled first two thirds
-CPU_WINDOW_S = 20.0
+WATCH_S = 3.25 * DEMO_SEGMENT_S  # the demo walks each terrain DEMO_SEGMENT_S: at least 3 shown
+CPU_WINDOW_S = max(20.0, WATCH_S + 5.0)
+DEMO_S = round(1.5 * (CPU_WINDOW_S + 25.0))  # every check in the demo's labelled first two thirds
 CPU_LIMIT = 0.30  # of one core
 TICKS_PER_S = os.sysconf("SC_CLK_TCK")
 
@@ -41,20 +43,40 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICKS_PER_S
 
 
-class StatusWatch:
-    """The test's own Zenoh subscriber of the daemon's status: what the daemon says it received."""
+class DaemonWatch:
+    """The test's own Zenoh subscriber: the modes the daemon published (index, first seen) and the
+    Zenoh selections its status says it received."""
 
     def __init__(self, endpoint: str) -> None:
         self.session = open_session(ZenohConfig(connect=(endpoint,)))
         self.labels_zenoh = -1
-        self._sub = self.session.declare_subscriber(P.Keys("exo").status, self._on)
+        self.modes: list[tuple[int, float]] = []
+        keys = P.Keys("exo")
+        self._subs = [
+            self.session.declare_subscriber(keys.status, self._on_status),
+            self.session.declare_subscriber(keys.mode, self._on_mode),
+        ]
 
-    def _on(self, sample: zenoh.Sample) -> None:
-        with_learning = P.decode_json(sample.payload.to_bytes()).get("learning") or {}
-        self.labels_zenoh = int(with_learning.get("labels_zenoh", -1))
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        learning = P.decode_json(sample.payload.to_bytes()).get("learning") or {}
+        self.labels_zenoh = int(learning.get("labels_zenoh", -1))
+
+    def _on_mode(self, sample: zenoh.Sample) -> None:
+        terrain = P.decode_mode(sample.payload.to_bytes()).terrain
+        if not self.modes or self.modes[-1][0] != terrain:
+            self.modes.append((terrain, time.monotonic()))
+
+    def held(self, since: float, until: float, min_s: float = 0.5) -> list[int]:
+        """The modes published in [since, until] that held at least ``min_s``."""
+        out = []
+        for (terrain, t), nxt in zip(self.modes, [*self.modes[1:], (None, until)], strict=True):
+            if t >= since and nxt[1] <= until and nxt[1] - t >= min_s and terrain != P.NO_TERRAIN:
+                out.append(terrain)
+        return out
 
     def close(self) -> None:
-        self._sub.undeclare()
+        for sub in self._subs:
+            sub.undeclare()
         self.session.close()
 
 
@@ -97,7 +119,7 @@ def test_dashboard_in_chromium_against_a_running_demo(
     assert printed == endpoint
     demo_child.wait_for(r"exo-dashboard --web --connect " + endpoint)
     web, url = start_web_dashboard(endpoint)
-    watch = StatusWatch(endpoint)
+    watch = DaemonWatch(endpoint)
     record: dict[str, Any] = {"demo": f"exo-daemon demo --seconds {DEMO_S} --warmup-seconds 0"}
     ARTIFACTS.mkdir(exist_ok=True)
     try:
@@ -122,19 +144,22 @@ def test_dashboard_in_chromium_against_a_running_demo(
             cpu0, wall0 = _cpu_s(web.proc.pid), time.monotonic()
             updates0 = page.evaluate("() => window.exoDashboard.updates")
 
-            # 1. The page's mode follows the simulated terrain (4 s per terrain, labelled: the mode is
-            # the user's selection, which is the terrain).
+            # 1. The page's mode follows the simulated terrain (DEMO_SEGMENT_S per terrain; while
+            # labelled, the mode is the user's selection, which is the terrain walked).
             seen: list[str] = []
             t_watch = time.monotonic()
-            while time.monotonic() - t_watch < 13.0:
+            while time.monotonic() - t_watch < WATCH_S:
                 terrain = page.get_attribute("#mode", "data-terrain") or ""
                 if terrain and (not seen or seen[-1] != terrain):
                     seen.append(terrain)
                 time.sleep(0.1)
             truths = _truths(demo_child, t_watch)
-            record["page_modes"], record["demo_truths"] = seen, truths
-            assert len(set(seen)) >= 3, (seen, truths)
-            assert set(truths[1:-1]) <= set(seen), (seen, truths)  # every terrain walked was shown
+            names = page.evaluate("() => window.exoDashboard.terrains")
+            published = [names[i] for i in watch.held(t_watch, time.monotonic())]
+            record |= {"page_modes": seen, "demo_truths": truths, "published_modes": published}
+            assert len(set(seen)) >= 3, record
+            assert set(truths[1:-1]) <= set(seen), record  # every terrain walked was shown
+            assert set(published) <= set(seen), record  # and every mode the daemon held 0.5 s
 
             # 2. A label button press arrives at the daemon as a selection.
             wait_until(lambda: watch.labels_zenoh >= 0, "a status from the daemon")
