@@ -4,9 +4,11 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# System packages: systemd-analyze (unit verification), what the vcan VM needs (DESIGN.md §3), and
-# chromium for the web dashboard's browser test (tests/dashboard/).
-APT_PACKAGES=(systemd qemu-system-x86 busybox-static linux-image-amd64 iproute2 kmod openssl chromium)
+# System packages: python3-venv (stock Debian's python3 has no venv without it), systemd-analyze (unit
+# verification), what the vcan VM needs (DESIGN.md §3), debootstrap for the systemd VM's root file
+# system (docs/deployment.md), openssl (TLS test certificates), chromium (the dashboard's browser test).
+APT_PACKAGES=(python3-venv systemd qemu-system-x86 busybox-static linux-image-amd64 iproute2 kmod openssl
+  debootstrap chromium)
 if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
   missing=()
   for p in "${APT_PACKAGES[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done
@@ -30,4 +32,15 @@ if [ ! -f "$stamp" ]; then
   .venv/bin/python -m pip install -q -e '.[dev]'
   rm -f .venv/.installed-*
   touch "$stamp"
+fi
+
+# Which torch build is installed: the CPU one, or fail (a CUDA build is several GB and not what runs).
+read -r torch_version torch_cuda < <(.venv/bin/python -c \
+  'import torch; print(torch.__version__, torch.version.cuda or "none")')
+if [ "$torch_cuda" = none ]; then
+  echo "setup: torch $torch_version, CPU build"
+else
+  echo "setup: torch $torch_version is a CUDA build (CUDA $torch_cuda), not the CPU build 2.13.0+cpu:" \
+    "rm -rf .venv and re-run (pip must resolve torch==2.13.0 to the CPU wheel)" >&2
+  exit 1
 fi

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The whole test suite, from a fresh clone: set-up, then pytest (the vcan tests boot a VM when the
-# kernel has no vcan; see tests/vcan/).
+# kernel has no vcan; see tests/vcan/). EXO_SETUP_DONE=1 skips the set-up (.ci/run has just run it).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/setup.sh
+[ "${EXO_SETUP_DONE:-}" = 1 ] || bash scripts/setup.sh
 exec .venv/bin/python -m pytest -q "$@"

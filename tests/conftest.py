@@ -2,7 +2,10 @@
 
 With a usable vcan0 (AF_CAN + vcan0 up, or inside the test VM: EXO_IN_VCAN_VM=1) vcan tests run here;
 otherwise they are deselected and tests/vcan/test_vcan_in_vm.py runs them all inside one VM. In CI
-(CI=true) a skipped vcan test is a failure. Inside the VM torch is blocked (about 60 s to import there).
+(CI=true) any skipped test is a failure — ``skip``/``skipif`` marks, ``pytest.skip()`` and
+``importorskip`` alike — so a missing tool, data set or privilege cannot hide behind a skip;
+``scripts/setup.sh`` installs what the suite needs. Inside the VM torch is blocked (about 60 s to import
+there).
 Keep this file free of heavy imports: the VM loads it too.
 """
 
@@ -58,9 +61,11 @@ def pytest_runtest_makereport(
     item: pytest.Item, call: pytest.CallInfo[None]
 ) -> Generator[None, pytest.TestReport, pytest.TestReport]:
     report = yield
-    if IN_CI and report.skipped and item.get_closest_marker("vcan") and not hasattr(report, "wasxfail"):
+    if IN_CI and report.skipped and not hasattr(report, "wasxfail"):
+        why = report.longrepr[2] if isinstance(report.longrepr, tuple) else report.longrepr
+        kind = "vcan test" if item.get_closest_marker("vcan") else "test"
         report.outcome = "failed"
-        report.longrepr = f"vcan test skipped in CI (counts as a failure): {report.longrepr}"
+        report.longrepr = f"{kind} skipped in CI (CI=true: a skip counts as a failure): {why}"
     return report
 
 

@@ -18,6 +18,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import can
 import numpy as np
@@ -26,6 +27,7 @@ from cantools.database.can import Database
 from ..config.schema import Config
 from ..sample_set import BusHealth, SampleSet
 from .dbc import load_database
+from .errors import ErrorFrameState
 from .frames import CounterTracker, FrameCodec, FrameStatus, counter_of
 
 log = logging.getLogger(__name__)
@@ -74,7 +76,8 @@ class IngestCore:
         self.counters = CounterTracker()
         self.mode_selection: int | None = None
         self.mode_selection_t = -math.inf
-        self.bus_state = "active"
+        self.bus_state = "active"  # the interface's own view (CanIngest sets it); error frames may say worse
+        self.errors = ErrorFrameState()
         self.dropped_rx = 0
         self._c = _Counts()
 
@@ -84,6 +87,7 @@ class IngestCore:
         c.frames_rx += 1
         if msg.is_error_frame:
             c.error_frames += 1
+            self.errors.feed(msg)  # SocketCAN reports bus-off and error-passive only this way
             return
         fid, data = msg.arbitration_id, bytes(msg.data)
         if msg.is_remote_frame:
@@ -146,6 +150,14 @@ class IngestCore:
             self.changed_t[i] = t
         self.values[i], self.updated_t[i] = v, t
 
+    def effective_bus_state(self) -> str:
+        """The worse of the interface's state and what its error frames reported (down > bus_off > passive)."""
+        order = ("active", "passive", "bus_off", "down")
+        mine, frames = self.bus_state, self.errors.state
+        if mine not in order:
+            return mine  # a state this code does not know: the checks fail closed on it
+        return max(mine, frames, key=order.index)
+
     def snapshot(self, t: float) -> SampleSet:
         """The state at time ``t``; health counters are the deltas since the previous snapshot."""
         c = self._c
@@ -157,7 +169,7 @@ class IngestCore:
             error_frames=c.error_frames,
             out_of_range=c.out_of_range,
             node_resets=c.node_resets,
-            bus_state=self.bus_state,
+            bus_state=self.effective_bus_state(),
             dropped_rx=self.dropped_rx,
             invalid_values=c.invalid_values,
             frames_rx=c.frames_rx,
@@ -226,7 +238,44 @@ class CanIngest:
         self.rx = _Receiver(queue_size, clock)
         self._failed_t = -math.inf
         self.reopens = 0
+        self.open_error = ""  # why the bus is not open (empty once it is)
+        self._link = cfg.channel if cfg.interface == "socketcan" and bus_factory is None else None
         self._open()
+
+    def link_problem(self) -> str:
+        """Why the SocketCAN link is unusable (no such interface, or not up), else ``""``.
+
+        A raw socket binds to a link that is down and then only reports ENETDOWN; the link's flags in
+        /sys/class/net say it directly. Only for the configured ``socketcan`` channel.
+        """
+        if self._link is None:
+            return ""
+        try:
+            flags = int(Path(f"/sys/class/net/{self._link}/flags").read_text(), 16)
+        except FileNotFoundError:
+            return f"no network interface {self._link}"
+        except (OSError, ValueError) as exc:
+            return f"cannot read the state of {self._link}: {exc}"
+        return "" if flags & 0x1 else f"{self._link} is down"  # IFF_UP
+
+    def problem(self) -> str:
+        """Why the bus cannot deliver frames now (cannot open, failed, link down), else ``""``."""
+        if self.bus is None:
+            return self.open_error or "not open"
+        if self.rx.error is not None:
+            return f"receive failed: {self.rx.error}"
+        return self.link_problem()
+
+    def try_open(self) -> str:
+        """Reopen the bus if it is closed and the retry interval passed; returns :meth:`problem`."""
+        now = self.clock()
+        if self.rx.error is not None and self.bus is not None:
+            self._close_bus()
+            self._failed_t = now
+        if self.bus is None and now - self._failed_t >= self.reopen_after_s:
+            self.reopens += 1
+            self._open()
+        return self.problem()
 
     def _open(self) -> None:
         try:
@@ -234,8 +283,13 @@ class CanIngest:
             self.rx = _Receiver(self.queue_size, self.clock)
             self.notifier = can.Notifier(self.bus, [self.rx], timeout=0.1)
             self.core.bus_state = "active"
+            self.core.errors.reset()  # a reopened bus starts error-active
+            self.open_error = ""
         except Exception as exc:  # interface missing or link down: report, retry later
-            log.warning("cannot open CAN bus: %s", exc)
+            reason = f"cannot open: {type(exc).__name__}: {exc}"
+            if reason != self.open_error:  # one log line per distinct reason while it retries
+                log.warning("CAN bus %s", reason)
+            self.open_error = reason
             self._close_bus()
             self.core.bus_state = "down"
             self._failed_t = self.clock()
@@ -264,6 +318,8 @@ class CanIngest:
             self.core.bus_state = BUS_STATES.get(self.bus.state, "active")
         except Exception:  # interfaces that cannot tell
             self.core.bus_state = "active"
+        if self._link is not None and self.link_problem():
+            self.core.bus_state = "down"
 
     def drain(self) -> None:
         """Decode what arrived so far (at most one queue's worth); the loop calls it just before a tick."""

@@ -37,6 +37,32 @@ def _load(path: str | None) -> Config | None:
         return None
 
 
+def wait_for_bus(
+    ingest: CanIngest, notifier: Notifier, stop: threading.Event, config: Config, retry_s: float = 1.0
+) -> bool:
+    """Block until the CAN bus is open and its link up; False if ``stop`` is set first.
+
+    While waiting (docs/deployment.md, "Before READY"): every ``retry_s`` it retries the bus, sends
+    ``STATUS=`` with the reason, ``EXTEND_TIMEOUT_USEC=`` (three retry intervals from now, so systemd
+    keeps the unit "activating" for as long as the daemon keeps retrying, and kills it when the retries
+    stop), and ``WATCHDOG=1``. systemd sees ``activating (start)``, the reason in ``systemctl status``.
+    """
+    where = f"{config.can.interface}:{config.can.channel}"
+    problem, logged = ingest.problem(), ""
+    while problem:
+        if stop.is_set():
+            return False
+        text = f"waiting for the CAN bus {where}: {problem}; retrying every {retry_s:g} s"
+        if text != logged:  # one log line per distinct reason
+            log.warning("%s", text)
+            logged = text
+        notifier.notify(STATUS=text, EXTEND_TIMEOUT_USEC=int(3 * retry_s * 1e6))
+        notifier.watchdog()
+        stop.wait(retry_s)
+        problem = ingest.try_open()
+    return not stop.is_set()
+
+
 def run_service(config_path: str) -> int:
     """Run until SIGTERM/SIGINT. Exit codes: 0 clean stop, 2 bad config, 3 Zenoh could not start."""
     config = _load(config_path)
@@ -64,7 +90,12 @@ def run_service(config_path: str) -> int:
     store = CheckpointStore(state_directory(config), keep=config.checkpoint.keep)
     daemon = Daemon(config, ingest, outputs, RealClock(config.loop.spin_s), store=store, notifier=Notifier())
     holder["d"] = daemon
-    daemon.start()
+    if not daemon.start(before_ready=lambda: wait_for_bus(ingest, daemon.notifier, stop, config)):
+        log.info("stopped while waiting for the CAN bus")
+        daemon.close()
+        outputs.close()
+        session.close()
+        return 0
     log.info(
         "running at %.1f Hz; checkpoints in %s (restore: %s)",
         config.loop.rate_hz,

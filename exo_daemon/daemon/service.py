@@ -224,11 +224,18 @@ class Daemon:
         log.log(level, "no usable checkpoint, starting fresh: %s", reason)
         return self.restore_status
 
-    def start(self) -> None:
-        """Restore, then tell systemd READY (the bus is open and the model loaded by now)."""
+    def start(self, before_ready: Callable[[], bool] | None = None) -> bool:
+        """Load the model (restore), run ``before_ready`` (the service waits for its bus there), then READY.
+
+        READY=1 means the model is loaded and the bus open (docs/deployment.md). Returns False, without
+        READY, when ``before_ready`` gives up (a stop was requested while waiting).
+        """
         self.restore()
+        if before_ready is not None and not before_ready():
+            return False
         self._last_ckpt_t = self.clock.now()
         self.notifier.ready(f"running: {self.config.montage.name}, net {self.config.policy.net}")
+        return True
 
     # --- the tick ------------------------------------------------------------------------------------
 

@@ -178,3 +178,15 @@ def test_a_daemon_given_only_bad_checkpoints_starts_fresh_sends_ready_and_says_w
     decision = d.tick(0, 0.0)
     assert "CHECKPOINT_RESTORE_FAILED" in decision.faults
     assert d.status()["checkpoint"]["restore"] == "fresh_start"
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="Pipeline.load_state_arrays refuses an untrained pipeline's own state: rebuilding the int8 "
+    "net needs at least one replay row (policy/int8.py from_float); the daemon then starts fresh",
+)
+def test_a_daemon_that_never_learned_restores_its_own_checkpoint(config: Config, tmp_path: Path) -> None:
+    state = tmp_path / "state"
+    _good(config, state, updates=0)
+    d = Daemon(config, _Ingest(config), None, VirtualClock(), store=CheckpointStore(state))
+    assert d.restore() == "restored", d.restore_reasons

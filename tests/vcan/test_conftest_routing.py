@@ -8,8 +8,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 from exo_daemon.devtools.vm import IN_VM_ENV, vcan0_usable
 
 CONFTEST = Path(__file__).resolve().parents[1] / "conftest.py"
@@ -49,11 +47,59 @@ def run_scratch(tmp_path: Path, *args: str, **env: str) -> subprocess.CompletedP
     )
 
 
-@pytest.mark.skipif(vcan0_usable(), reason="this host has vcan0: nothing is deselected")
 def test_host_without_vcan_deselects_vcan_tests(tmp_path: Path) -> None:
     out = run_scratch(tmp_path, "-k", "not torch")
+    if vcan0_usable():  # this host has vcan0: nothing is deselected, the vcan tests run here
+        assert "deselected" not in out.stdout.replace("1 deselected", ""), out.stdout
+        return
     assert out.returncode == 0, out.stdout + out.stderr
     assert "1 passed, 3 deselected" in out.stdout
+
+
+SCRATCH_PLAIN = """
+import pytest
+
+def test_skips():
+    pytest.skip("no such tool")
+
+@pytest.mark.skipif(True, reason="marked")
+def test_marked():
+    pass
+
+def test_importorskip():
+    pytest.importorskip("no_such_module_anywhere")
+
+@pytest.mark.xfail(reason="known")
+def test_xfail():
+    assert False
+
+def test_plain():
+    pass
+"""
+
+
+def test_in_ci_any_skip_fails_and_outside_ci_it_is_a_skip(tmp_path: Path) -> None:
+    run_scratch(tmp_path)  # lays out the conftest
+    (tmp_path / "test_scratch.py").write_text(SCRATCH_PLAIN)
+    local = run_scratch_again(tmp_path)
+    assert local.returncode == 0 and "1 passed, 3 skipped, 1 xfailed" in local.stdout, local.stdout
+    ci = run_scratch_again(tmp_path, CI="true")
+    assert ci.returncode == 1 and "2 failed, 1 passed, 1 xfailed, 1 error" in ci.stdout, (
+        ci.stdout
+    )  # skipif: at setup
+    assert ci.stdout.count("skipped in CI") >= 3 and "no_such_module_anywhere" in ci.stdout
+
+
+def run_scratch_again(tmp_path: Path, **env: str) -> subprocess.CompletedProcess[str]:
+    clean = {k: v for k, v in os.environ.items() if k not in (IN_VM_ENV, "CI")}
+    return subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-rA", "-p", "no:cacheprovider"],
+        cwd=tmp_path,
+        env={**clean, **env},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 def test_in_vm_vcan_tests_run_and_a_skip_is_only_a_skip_outside_ci(tmp_path: Path) -> None:

@@ -1,7 +1,8 @@
 """Host side: run every vcan test of tests/ inside one throwaway VM (DESIGN.md §3; tests/conftest.py).
 
 Fails — never skips — when the VM cannot boot, a vcan test fails, or none ran; in CI a skipped vcan
-test fails too. Skipped only when this session can reach vcan0 itself (then the vcan tests run here).
+test fails too. When this session can reach vcan0 itself the vcan tests run here and this one passes
+at once, with a line saying so.
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ def test_vcan_tests_pass_inside_vm(
     vcan_vm_report: list[str],
 ) -> None:
     if vcan0_usable():
-        pytest.skip("vcan0 is usable in this session: the vcan tests run directly")
+        vcan_vm_report.append("vcan0 is usable in this session: the vcan tests ran directly, no VM")
+        return
     files = find_vcan_test_files(TESTS_DIR, exclude=[Path(__file__)])
     missing = {f.resolve() for f in deselected_vcan_files} - {f.resolve() for f in files}
     files = sorted({*files, *missing})
