@@ -5,6 +5,9 @@ apart; each stride draws a speed change (AR(1)) and amplitude jitter. Knee flexi
 swing bump; insole zones load heel → midfoot → metatarsals → toes through stance; EMG envelopes burst at
 their gait phases (TA at heel strike and swing, GM/SOL at push-off, VL/RF in loading, BF in late swing).
 At a terrain change the pattern blends from the old to the new profile over the scenario's transition.
+Each participant walks with their own version of every terrain's profile (burst timing and widths,
+loading weights and timing, knee amplitudes and phases, cadence: :mod:`firmware_sim.participant`) and,
+by default, their own order and lengths of the scenario's segments.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from numpy.typing import NDArray
 
 from .participant import Participant
 from .scenario import Scenario
-from .terrain import MUSCLES, TerrainProfile, profile
+from .terrain import MUSCLES, TerrainProfile
 
 SIDES = ("l", "r")
 ZONES = ("hallux", "toes", "met1", "met3", "met5", "midfoot", "heel_med", "heel_lat")
@@ -55,13 +58,14 @@ def _leg(
     lean = 1.0 + sign * p.asym
     speed, emg_j, press_j, knee_j = amp
     b = _bump
+    at, wd = p.emg_at, p.emg_width
     emg_shape = (
-        b(phase, 0.02, 0.06) + 0.8 * b(phase, 0.75, 0.1),
-        b(phase, 0.45, 0.08),
-        b(phase, 0.42, 0.1),
-        b(phase, p.vl_at, 0.08),
-        0.7 * b(phase, 0.08, 0.06) + 0.6 * b(phase, 0.6, 0.06),
-        b(phase, 0.9, 0.07) + 0.5 * b(phase, 0.05, 0.06),
+        b(phase, 0.02 + at[0], 0.06 * wd[0]) + 0.8 * b(phase, 0.75 + at[0], 0.1 * wd[0]),
+        b(phase, 0.45 + at[1], 0.08 * wd[1]),
+        b(phase, 0.42 + at[2], 0.1 * wd[2]),
+        b(phase, p.vl_at + at[3], 0.08 * wd[3]),
+        0.7 * b(phase, 0.08 + at[4], 0.06 * wd[4]) + 0.6 * b(phase, 0.6 + at[4], 0.06 * wd[4]),
+        b(phase, 0.9 + at[5], 0.07 * wd[5]) + 0.5 * b(phase, 0.05 + at[5], 0.06 * wd[5]),
     )
     emg = [
         (EMG_PEAK_UV[m] * p.emg[m] * who.emg_gain[side, m] * emg_shape[m] * lean**0.5 * speed**1.5 + 8.0)
@@ -71,12 +75,12 @@ def _leg(
     ]
     in_stance = phase < p.stance
     load = who.weight * speed**0.5 * press_j * (1.0 + 0.5 * sign * p.asym)
-    c = p.contact_at
+    c, la = p.contact_at, p.load_at
     groups = {
-        "heel": 230.0 * p.heel * b(phase, c, 0.06),
-        "mid": 90.0 * p.mid * b(phase, c + 0.17, 0.08),
-        "met": 200.0 * p.met * b(phase, c + 0.33, 0.07),
-        "toe": 150.0 * p.toe * b(phase, c + 0.44, 0.05),
+        "heel": 230.0 * p.heel * b(phase, c + la[0], 0.06),
+        "mid": 90.0 * p.mid * b(phase, c + 0.17 + la[1], 0.08),
+        "met": 200.0 * p.met * b(phase, c + 0.33 + la[2], 0.07),
+        "toe": 150.0 * p.toe * b(phase, c + 0.44 + la[3], 0.05),
     }
     zone_group = ("toe", "toe", "met", "met", "met", "mid", "heel", "heel")
     ml = 0.35 * sign * p.asym
@@ -105,22 +109,33 @@ def simulate(
     terrains: Sequence[str],
     rate_hz: float = 33.0,
     seed: int = 0,
+    *,
+    shuffle: bool = True,
 ) -> Iterator[Tick]:
-    """Ticks of ``scenario`` walked by ``who``; ``terrain`` indexes ``terrains`` (the config's list)."""
+    """Ticks of ``scenario`` walked by ``who``; ``terrain`` indexes ``terrains`` (the config's list).
+
+    With ``shuffle`` (the default) the person walks their own version of the scenario
+    (:meth:`Scenario.shuffled`, seeded by the participant): the segments of each repeat in another
+    order and of other lengths, so that participants do not share one terrain timeline. ``shuffle=False``
+    walks the scenario as written. ``seed`` draws the noise and the stride-to-stride variation.
+    """
     index = {t: i for i, t in enumerate(terrains)}
     for seg in scenario.segments:
         if seg.terrain not in index:
             raise ValueError(
                 f"scenario {scenario.name!r}: terrain {seg.terrain!r} is not in {list(terrains)}"
             )
+        who.profile(seg.terrain)  # unknown terrain names fail here, before the first tick
+    if shuffle:
+        scenario = scenario.shuffled(who.seed)
     rng = np.random.default_rng([who.seed, seed])
     dt = 1.0 / rate_hz
     phase, speed = 0.0, 0.0
     amp = np.ones((2, 4))
     step = 0
-    prev = profile(scenario.segments[0].terrain)
+    prev = who.profile(scenario.segments[0].terrain)
     for seg in scenario.segments:
-        cur = profile(seg.terrain)
+        cur = who.profile(seg.terrain)
         seg_steps = round(seg.duration_s * rate_hz)
         blend_steps = max(1, round(scenario.transition_s * rate_hz))
         for k in range(seg_steps):

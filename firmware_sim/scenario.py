@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 
@@ -18,17 +20,47 @@ class Segment:
     duration_s: float
 
 
+DURATION_JITTER = (0.7, 1.3)
+"""Range of the factor :meth:`Scenario.shuffled` draws (uniformly) for each segment's duration."""
+
+
 @dataclass(frozen=True, slots=True)
 class Scenario:
-    """A named terrain sequence; signals blend over ``transition_s`` after each change."""
+    """A named terrain sequence; signals blend over ``transition_s`` after each change.
+
+    ``segments`` is ``repeat`` rounds of the same circuit (the YAML ``repeat``), one after another.
+    """
 
     name: str
     segments: tuple[Segment, ...]
     transition_s: float = 1.0
+    repeat: int = 1
 
     @property
     def duration_s(self) -> float:
         return sum(s.duration_s for s in self.segments)
+
+    def shuffled(self, seed: int, jitter: tuple[float, float] = DURATION_JITTER) -> Scenario:
+        """The same segments, each round's in a random order and each duration × U(``jitter``).
+
+        Every round keeps all its segments, so every terrain of the scenario stays present in every
+        round; the same ``seed`` always gives the same scenario. A ``repeat`` that does not divide the
+        segments is treated as one round.
+        """
+        rng = np.random.default_rng([seed, 0x5CE])
+        n = len(self.segments)
+        rounds = self.repeat if self.repeat >= 1 and n % self.repeat == 0 else 1
+        size = n // rounds
+        segs: list[Segment] = []
+        for r in range(rounds):
+            block = self.segments[r * size : (r + 1) * size]
+            order = rng.permutation(size)
+            factors = rng.uniform(jitter[0], jitter[1], size=size)
+            segs += [
+                Segment(block[i].terrain, block[i].duration_s * float(f))
+                for i, f in zip(order, factors, strict=True)
+            ]
+        return dataclasses.replace(self, segments=tuple(segs))
 
 
 def scenario_from_mapping(data: Any, source: str) -> Scenario:
@@ -49,7 +81,7 @@ def scenario_from_mapping(data: Any, source: str) -> Scenario:
     trans = data.get("transition_s", 1.0)
     if not isinstance(trans, int | float) or trans < 0:
         raise ValueError(f"{source}: transition_s must be a number >= 0, got {trans!r}")
-    return Scenario(str(data.get("name", source)), tuple(segs) * repeat, float(trans))
+    return Scenario(str(data.get("name", source)), tuple(segs) * repeat, float(trans), repeat)
 
 
 def load_scenario(name_or_path: str) -> Scenario:

@@ -19,8 +19,10 @@ HI = np.array([s.max for s in CFG.montage.signals])
 
 
 @cache
-def run(p: int, scenario: str = "default", seed: int = 0) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    ticks = list(simulate(load_scenario(scenario), participant(p), CFG.terrains, seed=seed))
+def run(
+    p: int, scenario: str = "default", seed: int = 0, shuffle: bool = True
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    ticks = list(simulate(load_scenario(scenario), participant(p), CFG.terrains, seed=seed, shuffle=shuffle))
     return np.array([t.values for t in ticks]), np.array([t.terrain for t in ticks])
 
 
@@ -33,7 +35,10 @@ def test_deterministic_and_participants_differ() -> None:
     again = simulate(load_scenario("default"), participant(0), CFG.terrains)
     assert np.array_equal(a[:300], np.array([next(again).values for _ in range(300)]))
     c, yc = run(1)
-    assert np.array_equal(ya, yc)  # same scenario, same ground truth
+    assert not np.array_equal(ya, yc)  # each walks their own order and lengths of the segments
+    _, ya = run(0, shuffle=False)
+    _, yc = run(1, shuffle=False)
+    assert np.array_equal(ya, yc)  # the scenario as written: same ground truth
     assert not np.allclose(a.mean(0), c.mean(0), rtol=0.05)
     p3, q3 = participant(3), participant(3)
     assert p3.stride_hz == q3.stride_hz and np.array_equal(p3.emg_gain, q3.emg_gain)
