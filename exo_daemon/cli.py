@@ -165,6 +165,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_check_config)
 
     from exo_daemon.evaluation.cli import add_eval_parser
+    from exo_daemon.training_cli import add_train_parser
+
+    add_train_parser(sub)
 
     add_eval_parser(sub)
     return parser

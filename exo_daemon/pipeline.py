@@ -1,13 +1,14 @@
-"""One tick of the learning core as a pure, deterministic pipeline (DESIGN.md §6; paper Fig. 1).
+"""One tick of the learning core as a pure, deterministic pipeline (paper Fig. 1; docs/method.md).
 
-    sample set → state (normalize) → features (SKC, Alg. 1) → GVFs (TOTD, Alg. 2) → policy (int8) → result
+    sample set → state (normalize) → features (SKC, Alg. 1; windows) → GVFs (TOTD, Alg. 2) → policy (int8)
                                                                    ↘ learn from a label (CLEAR) ↗
 
+``sense`` runs the label-free stages (state, SKC, V', windowed features);
 ``infer`` runs everything up to the decision, predicting with the GVF weights learned so far (V' of
 Algorithm 2); ``learn_gvfs`` then applies that tick's TOTD step; ``learn`` trains the policy nets on the
 same tick's (state, predictions) and re-quantizes the int8 net every ``learner.requantize_every``
 updates; ``step`` does all three (test-then-train). The daemon publishes between ``infer`` and the two
-learning steps, so learning never delays the decision (issue 4: learning comes after publishing). No clock, socket or thread is touched here, so the same object runs live,
+learning steps, so learning never delays the decision. No clock, socket or thread is touched here, so the same object runs live,
 in replay and in evaluation; identical inputs and seeds give bit-identical results.
 """
 
@@ -22,10 +23,11 @@ from numpy.typing import NDArray
 
 from exo_daemon.config import Config
 from exo_daemon.features import SelectiveKanervaCoder
+from exo_daemon.features.window import WindowFeatures
 from exo_daemon.gvf import GVFBank
 from exo_daemon.policy.int8 import Int8Policy
 from exo_daemon.policy.learner import ContinualLearner
-from exo_daemon.policy.nets import NET_KINDS, PolicyNet, build_net
+from exo_daemon.policy.nets import NET_KINDS, WINDOWED_KINDS, PolicyNet, build_net
 from exo_daemon.sample_set import SampleSet
 from exo_daemon.state import Normalizer
 
@@ -46,6 +48,7 @@ class TickResult:
     tick: int
     state: FloatArray  # normalized signals, [0, 1]
     predictions: FloatArray  # GVF predictions (1 − γ)·V, normalized signal units, group-major
+    windowed: FloatArray  # windowed features of the state (empty when no net takes them)
     probs: NDArray[np.float32]
     terrain: int
     confidence: float
@@ -62,6 +65,24 @@ class PolicyUnit:
     learner: ContinualLearner
     int8: Int8Policy
     version: int = 0  # number of int8 builds since start
+
+    @property
+    def windowed(self) -> bool:
+        """Whether the net's ``signals`` input is the windowed features rather than the state."""
+        return self.net.kind in WINDOWED_KINDS
+
+
+@dataclass(frozen=True, slots=True)
+class Sensed:
+    """The label-free stages of one tick: state, GVF predictions V', windowed features."""
+
+    state: FloatArray
+    predictions: FloatArray
+    windowed: FloatArray
+
+    def inputs(self, unit: PolicyUnit) -> tuple[FloatArray, FloatArray]:
+        """(signals, predictions) as ``unit``'s net takes them."""
+        return (self.windowed if unit.windowed else self.state), self.predictions
 
 
 class Pipeline:
@@ -81,36 +102,53 @@ class Pipeline:
             self.coder.n_features, self.coder.n_active, n_signals, config.gvf.groups, config.gvf.dtype
         )
         self.with_fp32 = with_fp32
+        self.windows = tuple(WindowFeatures(n_signals, w) for w in config.policy.windows)
+        self.uses_windows = any(n in WINDOWED_KINDS for n in names)
+        n_windowed = sum(w.size for w in self.windows)
         self.policies: dict[str, PolicyUnit] = {}
-        calib = np.random.default_rng(config.learner.seed).uniform(
-            0.0, 1.0, size=(config.learner.calibration_samples, n_signals + self.gvfs.n_gvfs)
-        )
+        rng = np.random.default_rng(config.learner.seed)
         for name in names:
-            net = build_net(name, n_signals, self.gvfs.n_gvfs, len(config.terrains), config.policy)
-            int8 = Int8Policy.from_float(net, calib[:, :n_signals], calib[:, n_signals:])
+            n_in = n_windowed if name in WINDOWED_KINDS else n_signals
+            calib = rng.uniform(0.0, 1.0, size=(config.learner.calibration_samples, n_in + self.gvfs.n_gvfs))
+            net = build_net(name, n_in, self.gvfs.n_gvfs, len(config.terrains), config.policy)
+            int8 = Int8Policy.from_float(net, calib[:, :n_in], calib[:, n_in:])
             self.policies[name] = PolicyUnit(net, ContinualLearner(net, config.learner), int8)
         self.tick = 0
-        self._last: tuple[FloatArray, FloatArray] | None = None
+        self._last: Sensed | None = None
 
-    def infer(self, sample_set: SampleSet) -> TickResult:
-        """Normalize, code, predict the GVFs (their TOTD step left pending), decide with every int8 policy."""
+    def start_recording(self) -> None:
+        """A new recording begins (offline use): the window restarts; learned state is kept."""
+        for w in self.windows:
+            w.reset()
+
+    def sense(self, sample_set: SampleSet) -> Sensed:
+        """The label-free stages: normalize, code (Alg. 1), predict V' (Alg. 2, step left pending), window."""
         state = self.normalizer(sample_set.values)
         active = self.coder.active(state)
         predictions = self.gvfs.predict(active, state)  # every group predicts the same cumulants
-        self._last = (state, predictions)
-        net_probs = {n: softmax(u.int8.logits(state, predictions)) for n, u in self.policies.items()}
+        windowed = np.concatenate([w(state) for w in self.windows]) if self.uses_windows else np.zeros(0)
+        sensed = Sensed(state, predictions, windowed)
+        self._last = sensed
+        return sensed
+
+    def infer(self, sample_set: SampleSet) -> TickResult:
+        """:meth:`sense` (the GVFs' TOTD step left pending), then decide with every int8 policy."""
+        sensed = self.sense(sample_set)
+        state, predictions = sensed.state, sensed.predictions
+        net_probs = {n: softmax(u.int8.logits(*sensed.inputs(u))) for n, u in self.policies.items()}
         fp32: dict[str, NDArray[np.float32]] = {}
         if self.with_fp32:
             with torch.inference_mode():
-                s = torch.from_numpy(state.astype(np.float32))[None]
-                p = torch.from_numpy(predictions.astype(np.float32))[None]
-                fp32 = {n: softmax(u.net(s, p)[0].numpy()) for n, u in self.policies.items()}
+                for n, u in self.policies.items():
+                    s, p = (torch.from_numpy(a.astype(np.float32))[None] for a in sensed.inputs(u))
+                    fp32[n] = softmax(u.net(s, p)[0].numpy())
         probs = net_probs[self.deployed]
         terrain = int(np.argmax(probs))
         result = TickResult(
             tick=self.tick,
             state=state,
             predictions=predictions,
+            windowed=sensed.windowed,
             probs=probs,
             terrain=terrain,
             confidence=float(probs[terrain]),
@@ -131,10 +169,9 @@ class Pipeline:
             raise RuntimeError("learn() needs a preceding infer()")
         if not 0 <= label < len(self.config.terrains):
             raise ValueError(f"label {label!r} is not a terrain index in [0, {len(self.config.terrains)})")
-        state, predictions = self._last
         loss: float | None = None
         for name, unit in self.policies.items():
-            unit_loss = unit.learner.observe(state, predictions, label)
+            unit_loss = unit.learner.observe(*self._last.inputs(unit), label)
             if unit_loss is not None and unit.learner.updates % self.config.learner.requantize_every == 0:
                 self.requantize(name)
             if name == self.deployed:

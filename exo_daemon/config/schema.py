@@ -95,12 +95,21 @@ class GVFConfig:
 
 @dataclass(frozen=True, slots=True)
 class PolicyConfig:
-    """The terrain policy net (paper Fig. 1c). ``encoder`` are the decreasing-size encoding layers."""
+    """The terrain policy net (paper Fig. 1c). ``encoder`` are the decreasing-size encoding layers.
 
-    net: Literal["control", "input_gvf", "latent_gvf", "multiscale_gvf"] = "latent_gvf"
+    ``windows``: the windows, in ticks, of the windowed kinds' features (docs/method.md §4).
+    ``init``: a model file made by ``exo-daemon train`` to start from (``packaged:NAME`` for a shipped
+    one); empty starts untrained. A model trained on simulated participants is refused unless
+    ``init_allow_simulated`` is set, so it never drives real sensors by default (docs/models.md).
+    """
+
+    net: Literal["control", "input_gvf", "latent_gvf", "multiscale_gvf", "windowed_latent_gvf"] = "latent_gvf"
     encoder: tuple[int, ...] = field(default=(64, 32), metadata={"min_len": 1})
     head: tuple[int, ...] = (32,)
     seed: int = field(default=0, metadata={"range": (0, None)})
+    windows: tuple[int, ...] = field(default=(10, 33), metadata={"min_len": 1})
+    init: str = ""
+    init_allow_simulated: bool = False
 
     def __post_init__(self) -> None:
         for i, n in enumerate(self.encoder):
@@ -111,6 +120,9 @@ class PolicyConfig:
         for i, n in enumerate(self.head):
             if n < 1:
                 raise ConfigError(f"head[{i}]", f"layer size must be >= 1; got {n}")
+        for i, n in enumerate(self.windows):
+            if not 1 <= n <= 10_000:
+                raise ConfigError(f"windows[{i}]", f"a window is 1 to 10000 ticks; got {n}")
 
 
 @dataclass(frozen=True, slots=True)

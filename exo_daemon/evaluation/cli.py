@@ -23,8 +23,9 @@ from typing import Any
 from exo_daemon.config import Config, ConfigError, digest, load_config, packaged_config
 
 from . import sources, variant
+from .protocols import PROTOCOLS
 
-ALL_NETS = ("control", "input_gvf", "latent_gvf", *variant.VARIANT_NETS)
+ALL_NETS = ("control", "input_gvf", "latent_gvf", *variant.VARIANT_NETS, "windowed_latent_gvf")
 DEFAULT_HUGADB = "../shared/data/hugadb"
 
 
@@ -49,6 +50,16 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument("--scenario", default=sources.DEFAULT_SCENARIO, help="firmware_sim scenario (synthetic)")
     p.add_argument("--max-steps", type=int, metavar="N", help="stream at most N ticks per participant")
+    p.add_argument(
+        "--protocol",
+        choices=PROTOCOLS,
+        default="prequential",
+        help="prequential (test-then-train, the paper's), split (first 2/3 of each terrain learned, the "
+        "rest held out), lopo (trained on the others, held out; then adapted), frozen (--init, no labels)",
+    )
+    p.add_argument(
+        "--init", metavar="MODEL", help="frozen: the model to decide with (packaged:NAME or a path)"
+    )
     p.add_argument(
         "--rebuild",
         action="store_true",
@@ -153,6 +164,8 @@ def run_eval(args: argparse.Namespace) -> int:
     except (sources.SourceError, ConfigError) as err:
         print(f"exo-daemon eval: {err}", file=sys.stderr)
         return 2
+    if args.protocol != "prequential":
+        return _run_heldout(args, config, nets, pids, data)
     from .figures import write_figures
     from .report import build_report, write_report
     from .runner import make_tasks, run_all
@@ -204,4 +217,64 @@ def run_eval(args: argparse.Namespace) -> int:
             f"{100 * n['int8_agreement']:.1f} %"
         )
     print(f"Kruskal-Wallis p = {report['stats']['kruskal_p']:.3g}; wrote {js}, {md} and {len(names)} figures")
+    return 1 if failures else 0
+
+
+HELDOUT_DEFAULT_NETS = ("control", "input_gvf", "latent_gvf", "windowed_latent_gvf")
+
+
+def _run_heldout(
+    args: argparse.Namespace, config: Config, nets: list[str], pids: list[str], data: str
+) -> int:
+    """``--protocol split|lopo|frozen``: tasks, report.json and report.md in ``--out``."""
+    import dataclasses
+
+    from .heldout import build_heldout_report, make_heldout_tasks, render_heldout_markdown, run_heldout
+    from .report import to_json
+
+    if args.nets == ",".join(ALL_NETS):  # not given: the paper's three and the deployed windowed net
+        nets = list(HELDOUT_DEFAULT_NETS)
+    if any(n in variant.VARIANT_NETS for n in nets):
+        print(f"exo-daemon eval: --protocol {args.protocol} runs one pipeline; drop {variant.VARIANT_NETS}",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    if args.protocol == "frozen" and not args.init:
+        print("exo-daemon eval: --protocol frozen needs --init MODEL", file=sys.stderr)
+        return 2
+    if args.protocol == "lopo" and len(pids) < 2:
+        print("exo-daemon eval: lopo needs at least two participants", file=sys.stderr)
+        return 2
+    deployed = "windowed_latent_gvf" if "windowed_latent_gvf" in nets else nets[0]
+    config = dataclasses.replace(config, policy=dataclasses.replace(config.policy, net=deployed))  # type: ignore[arg-type]
+    out = Path(args.out)
+    tasks = make_heldout_tasks(
+        args.protocol, config, args.dataset, data, pids, nets, args.seeds, out, args.max_steps,
+        args.montage or "full", args.scenario, args.init or "",
+    )  # fmt: skip
+    started, commit = time.monotonic(), _git_commit()
+    results, failures = run_heldout(tasks, min(args.jobs, len(tasks)))
+    for key, why in failures.items():
+        print(f"exo-daemon eval: participant {key} failed: {why}", file=sys.stderr)
+    if not results:
+        print("exo-daemon eval: no participant could be evaluated", file=sys.stderr)
+        return 1
+    meta = {
+        "config_digest": digest(config), "montage": config.montage.name, "data": data or None,
+        "scenario": args.scenario if args.dataset == "synthetic" else None, "init": args.init,
+        "failures": failures, "jobs": min(args.jobs, len(tasks)), "code_commit": commit,
+        "wall_s": round(time.monotonic() - started, 1),
+    }  # fmt: skip
+    report = build_heldout_report(args.protocol, results, args.dataset, config.terrains, nets, deployed, meta)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "report.json").write_text(to_json(report), encoding="utf-8")
+    (out / "report.md").write_text(render_heldout_markdown(report), encoding="utf-8")
+    for net in nets:
+        h = report["nets"][net]["heldout"]
+        print(f"{net:>20}: held out {100 * h['accuracy']['mean']:.1f} % (balanced "
+              f"{100 * h['balanced_accuracy']['mean']:.1f} %), gate {100 * report['nets'][net]['gate']['accuracy']:.1f} %")  # fmt: skip
+    for base, e in report["baselines"].items():
+        print(
+            f"{'baseline ' + base:>20}: {100 * e['accuracy']['mean']:.1f} % (balanced {100 * e['balanced_accuracy']['mean']:.1f} %)"
+        )
+    print(f"wrote {out / 'report.json'} and {out / 'report.md'} in {meta['wall_s']} s")
     return 1 if failures else 0

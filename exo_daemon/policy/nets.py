@@ -7,6 +7,10 @@
   GVFs at several timescales (``gvf.groups``, e.g. γ = 0.5 / 0.8 / 0.94 / 0.98): a prediction at one γ is
   a discounted average of the signal's next ~1/(1−γ) ticks, so several of them give the net where the
   signal is heading over 1–50 ticks, not just ~17. It needs at least two groups (see docs/results/).
+- ``windowed_latent_gvf`` (not in the paper; the deployed net, docs/method.md §4): the Latent-GVF topology
+  fed the causal windowed time-domain features of the signals (mean, SD, min, max, waveform length over
+  each of ``PolicyConfig.windows``) instead of the signals of one tick: the field's standard input for
+  locomotion-mode recognition, with the GVF predictions joining after the encoder as in ``latent_gvf``.
 
 Layer sizes. The paper gives no numbers, only "a series of decreasing-size encoding layers" that compress
 the input into a latent code (after Sherstan et al. 2020), so ``PolicyConfig.encoder`` must strictly
@@ -31,9 +35,24 @@ from torch.nn import functional
 
 from exo_daemon.config.schema import PolicyConfig
 
-NET_KINDS = ("control", "input_gvf", "latent_gvf", "multiscale_gvf")  # index = int8 checkpoint code
+NET_KINDS = (
+    "control",
+    "input_gvf",
+    "latent_gvf",
+    "multiscale_gvf",
+    "windowed_latent_gvf",
+)  # index = int8 code
 #: Where each kind's predictions join: "input" (layer 0), "latent" (after the encoder) or nowhere.
-PREDICTIONS_JOIN = {"control": None, "input_gvf": "input", "latent_gvf": "latent", "multiscale_gvf": "input"}
+PREDICTIONS_JOIN = {
+    "control": None,
+    "input_gvf": "input",
+    "latent_gvf": "latent",
+    "multiscale_gvf": "input",
+    "windowed_latent_gvf": "latent",
+}
+#: Kinds whose ``signals`` input is the windowed features of the state (:mod:`exo_daemon.features.window`)
+#: over ``PolicyConfig.windows``, not the state itself.
+WINDOWED_KINDS = frozenset({"windowed_latent_gvf"})
 
 
 def _linears(sizes: list[int]) -> list[nn.Linear]:
@@ -87,15 +106,16 @@ class PolicyNet(nn.Module):
         """All Linear layers in forward order: encoder, head, output."""
         return list(self._linears)
 
-    def forward(self, signals: Tensor, predictions: Tensor) -> Tensor:
+    def forward(self, signals: Tensor, predictions: Tensor, dropout: float = 0.0) -> Tensor:
+        """Logits. ``dropout`` > 0 (offline training only) drops hidden units after every ReLU."""
         x = torch.cat((signals, predictions), dim=1) if self.join == "input" else signals
         # functional.linear on cached parameters skips nn.Module.__call__ (a third of a small layer's time)
         for w, b in self._enc_wb:
-            x = torch.relu(functional.linear(x, w, b))
+            x = functional.dropout(torch.relu(functional.linear(x, w, b)), dropout, dropout > 0)
         if self.join == "latent":
             x = torch.cat((x, predictions), dim=1)
         for w, b in self._head_wb:
-            x = torch.relu(functional.linear(x, w, b))
+            x = functional.dropout(torch.relu(functional.linear(x, w, b)), dropout, dropout > 0)
         return functional.linear(x, self.out.weight, self.out.bias)
 
 

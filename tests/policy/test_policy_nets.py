@@ -22,7 +22,7 @@ def test_shapes_and_attributes(kind: str, n_s: int, n_p: int) -> None:
     first_in = net.encoder[0].in_features
     assert first_in == (n_s + n_p if PREDICTIONS_JOIN[kind] == "input" else n_s)
     head_in = net.head[0].in_features
-    assert head_in == CFG.encoder[-1] + (n_p if kind == "latent_gvf" else 0)
+    assert head_in == CFG.encoder[-1] + (n_p if PREDICTIONS_JOIN[kind] == "latent" else 0)
     p = probs(out)
     torch.testing.assert_close(p.sum(dim=1), torch.ones(5))
 

@@ -1,0 +1,266 @@
+"""Held-out evaluation protocols (docs/results/README.md, "What an accuracy means here").
+
+Every score here is on ticks whose labels the scored model never learned from:
+
+- ``split``: per participant, the policy learns test-then-train on the first 2/3 of each terrain's
+  segments (a terrain with one segment: its first 2/3); on every other tick it decides with no label and
+  does not learn. Scored on those ticks. The GVFs learn on every tick (they need no labels).
+- ``lopo``: per participant, :mod:`exo_daemon.training` trains on all the others; the model then decides
+  the participant's whole recording with no labels (``heldout``; GVFs learning), and, started again from
+  the same model, runs it test-then-train (``adapted``).
+- ``frozen``: every participant decided by one given model, with no labels.
+
+Beside the nets, on the same ticks and the same training data: the majority class, and the field's
+standard (windowed time-domain features over 300 ms and shrinkage LDA, scikit-learn). Each net's int8
+votes are scored raw and after the daemon's confidence gate (:func:`.gating.gate_modes`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from exo_daemon.config import Config
+from exo_daemon.decision.decider import safe_mode_index
+from exo_daemon.features.window import window_features
+from exo_daemon.model import Model, apply_model
+from exo_daemon.pipeline import Pipeline, softmax
+from exo_daemon.training import FitOptions, SensedRecording, sense_recording, train
+
+from . import metrics
+from .gating import gate_modes
+from .sources import TickSource
+
+PROTOCOLS = ("prequential", "split", "lopo", "frozen")
+LDA_WINDOW = 10  # ticks: ~300 ms at 33 Hz, the standard analysis window
+IntArray = NDArray[np.int64]
+
+
+def split_mask(labels: IntArray, fraction: float = 2 / 3) -> NDArray[np.bool_]:
+    """True on the ticks the policy may learn from: the first ``fraction`` of each terrain's segments.
+
+    A segment is a maximal run of one label. A terrain with k ≥ 2 segments gives its first
+    ``max(1, round(fraction·k))`` (at most k − 1) to learning; a terrain with one segment gives the first
+    ``fraction`` of its ticks. Every terrain so appears on both sides. Unlabelled ticks are never learned.
+    """
+    y = np.asarray(labels)
+    learn = np.zeros(y.size, dtype=bool)
+    starts = np.flatnonzero(np.r_[True, y[1:] != y[:-1]])
+    ends = np.r_[starts[1:], y.size]
+    for c in np.unique(y[y >= 0]):
+        segs = [(s, e) for s, e in zip(starts, ends, strict=True) if y[s] == c]
+        if len(segs) == 1:
+            s, e = segs[0]
+            learn[s : s + max(1, round(fraction * (e - s)))] = True
+            continue
+        k = min(max(1, round(fraction * len(segs))), len(segs) - 1)
+        for s, e in segs[:k]:
+            learn[s:e] = True
+    return learn
+
+
+def scores(
+    pred: IntArray, labels: IntArray, n_terrains: int, mask: NDArray[np.bool_] | None = None
+) -> dict[str, Any]:
+    """Accuracy, balanced accuracy and per-terrain recall of ``pred`` on the (masked) labelled ticks."""
+    y = labels if mask is None else np.where(mask, labels, metrics.UNLABELED)
+    return {
+        "accuracy": metrics.accuracy(pred, y),
+        "balanced_accuracy": metrics.balanced_accuracy(pred, y, n_terrains),
+        "per_terrain": [float(v) for v in metrics.per_class_recall(pred, y, n_terrains)],
+    }
+
+
+def gate_scores(
+    probs: NDArray[np.float32], labels: IntArray, config: Config, mask: NDArray[np.bool_] | None = None
+) -> dict[str, Any]:
+    """The confidence gate run over ``probs`` on a virtual clock: accuracy, latency, false switches."""
+    rate = config.loop.rate_hz
+    modes = gate_modes(probs, rate, config.decision, safe_mode_index(config))
+    y = labels if mask is None else np.where(mask, labels, metrics.UNLABELED)
+    return {
+        "accuracy": metrics.accuracy(modes, y),
+        "balanced_accuracy": metrics.balanced_accuracy(modes, y, len(config.terrains)),
+        "transition_latency_s_median": metrics.median_transition_latency_s(modes, y, rate),
+        "transitions_reached": metrics.transitions_reached(modes, y),
+        "false_switches_per_min": metrics.false_switches_per_min(modes, y, rate),
+    }
+
+
+def lda_votes(
+    train_states: Sequence[NDArray[np.float64]],
+    train_labels: Sequence[IntArray],
+    test_states: NDArray[np.float64],
+) -> IntArray:
+    """The field's standard: causal 300 ms windowed features, shrinkage LDA (``solver="lsqr"``)."""
+    from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
+
+    x = np.concatenate([window_features(s, LDA_WINDOW) for s in train_states])
+    y = np.concatenate(list(train_labels))
+    keep = y >= 0
+    lda = LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto").fit(x[keep], y[keep])
+    return np.asarray(lda.predict(window_features(test_states, LDA_WINDOW)), dtype=np.int64)
+
+
+def majority_votes(train_labels: Sequence[IntArray], n: int) -> IntArray:
+    y = np.concatenate(list(train_labels))
+    return np.full(n, int(np.bincount(y[y >= 0]).argmax()), dtype=np.int64)
+
+
+def frozen_decisions(
+    pipe: Pipeline, rec: SensedRecording
+) -> tuple[dict[str, NDArray[np.float32]], dict[str, IntArray]]:
+    """Every net's int8 probabilities and float votes on a sensed recording (no learning)."""
+    probs: dict[str, NDArray[np.float32]] = {}
+    fp32: dict[str, IntArray] = {}
+    for name, unit in pipe.policies.items():
+        sig, pred = rec.inputs(unit)
+        probs[name] = softmax(unit.int8.logits_batch(sig, pred))
+        with torch.inference_mode():
+            logits = unit.net(
+                torch.from_numpy(sig.astype(np.float32)), torch.from_numpy(pred.astype(np.float32))
+            )
+        fp32[name] = logits.numpy().argmax(axis=1).astype(np.int64)
+    return probs, fp32
+
+
+def prequential_probs(
+    pipe: Pipeline, ticks: TickSource, learn: NDArray[np.bool_] | None = None
+) -> dict[str, NDArray[np.float32]]:
+    """Stream test-then-train (labels only where ``learn``); every net's int8 probabilities per tick."""
+    n_t = ticks.steps
+    out = {n: np.zeros((n_t, len(pipe.config.terrains)), dtype=np.float32) for n in pipe.policies}
+    pipe.start_recording()
+    for t, (sample_set, label) in enumerate(ticks):
+        give = label if (learn is None or learn[t]) else None
+        res = pipe.step(sample_set, give)
+        for n, p in res.net_probs.items():
+            out[n][t] = p
+    return out
+
+
+def net_entry(
+    probs: NDArray[np.float32],
+    labels: IntArray,
+    config: Config,
+    mask: NDArray[np.bool_] | None = None,
+    fp32: IntArray | None = None,
+) -> dict[str, Any]:
+    votes = probs.argmax(axis=1).astype(np.int64)
+    entry: dict[str, Any] = {
+        "heldout": scores(votes, labels, len(config.terrains), mask),
+        "gate": gate_scores(probs, labels, config, mask),
+    }
+    if fp32 is not None:
+        keep = (labels >= 0) if mask is None else (mask & (labels >= 0))
+        entry["int8_agreement"] = metrics.agreement(votes[keep], fp32[keep])
+    return entry
+
+
+@dataclass(frozen=True, slots=True)
+class Fold:
+    """One held-out participant and the recordings the model learns from."""
+
+    test: TickSource
+    train: Sequence[TickSource]
+
+
+def run_lopo(
+    config: Config, fold: Fold, nets: Sequence[str], seed: int, opts: FitOptions, adapted: bool = True
+) -> dict[str, Any]:
+    """One lopo fold: train on ``fold.train``, score ``fold.test`` held out (and adapted)."""
+    pipe = Pipeline(config, nets=tuple(nets))
+    train_recs = [sense_recording(pipe, t, t.participant, t.steps) for t in fold.train]
+    train(config, train_recs, pipe, opts, seed)
+    trained = pipe.state_arrays()
+    test = sense_recording(pipe, fold.test, fold.test.participant, fold.test.steps)
+    y, k = test.labels, len(config.terrains)
+    probs, fp32 = frozen_decisions(pipe, test)
+    out: dict[str, Any] = {
+        "participant": fold.test.participant,
+        "seed": seed,
+        "protocol": "lopo",
+        "n_steps": int(y.size),
+    }
+    out["nets"] = {n: net_entry(probs[n], y, config, fp32=fp32[n]) for n in nets}
+    if adapted:
+        again = Pipeline(config, nets=tuple(nets))
+        again.load_state_arrays(_as_model(trained))
+        live = prequential_probs(again, fold.test)
+        for n in nets:
+            votes = live[n].argmax(axis=1).astype(np.int64)
+            out["nets"][n]["adapted"] = scores(votes, y, k)
+            out["nets"][n]["adapted_gate"] = gate_scores(live[n], y, config)
+    train_states = [r.states for r in train_recs]
+    train_labels = [r.labels for r in train_recs]
+    out["baselines"] = {
+        "majority": scores(majority_votes(train_labels, y.size), y, k),
+        "lda": scores(lda_votes(train_states, train_labels, test.states), y, k),
+    }
+    return out
+
+
+def _as_model(arrays: dict[str, NDArray[np.generic]]) -> dict[str, NDArray[np.generic]]:
+    """A pipeline's arrays as a model starts from them (:func:`exo_daemon.model.save_model`'s clearing)."""
+    out = dict(arrays)
+    for key in list(out):
+        if key.startswith("gvf/") and key.rsplit("/", 1)[-1] in ("e", "v", "v_old"):
+            out[key] = np.zeros_like(out[key])
+    out["gvf/x"] = np.zeros(0, dtype=np.int64)
+    out["pipeline/counters"] = np.zeros(2, dtype=np.int64)
+    return out
+
+
+def run_split(config: Config, ticks: TickSource, nets: Sequence[str], seed: int) -> dict[str, Any]:
+    """One participant under ``split``: untrained nets learn on the learn ticks, scored on the rest."""
+    pipe = Pipeline(config, nets=tuple(nets))
+    labels = np.array([(-1 if lab is None else lab) for _, lab in ticks], dtype=np.int64)
+    learn = split_mask(labels)
+    test_mask = ~learn
+    probs = prequential_probs(pipe, ticks, learn)
+    k = len(config.terrains)
+    out: dict[str, Any] = {
+        "participant": ticks.participant,
+        "seed": seed,
+        "protocol": "split",
+        "n_steps": int(labels.size),
+    }
+    out["nets"] = {n: net_entry(probs[n], labels, config, test_mask) for n in nets}
+    rec = _states(config, ticks)
+    train_lab = np.where(learn, labels, -1)
+    out["baselines"] = {
+        "majority": scores(majority_votes([train_lab], labels.size), labels, k, test_mask),
+        "lda": scores(lda_votes([rec], [train_lab], rec), labels, k, test_mask),
+    }
+    out["learn_ticks"] = int(learn.sum())
+    return out
+
+
+def _states(config: Config, ticks: TickSource) -> NDArray[np.float64]:
+    """The normalized states of a recording (the Normalizer alone: what the LDA baseline sees)."""
+    from exo_daemon.state import Normalizer
+
+    norm = Normalizer(config.montage)
+    return np.array([norm(s.values) for s, _ in ticks])
+
+
+def run_frozen(config: Config, model: Model, ticks: TickSource, nets: Sequence[str]) -> dict[str, Any]:
+    """One participant decided by ``model`` with no labels (GVFs learning)."""
+    pipe = Pipeline(config, nets=tuple(nets))
+    apply_model(pipe, model)
+    rec = sense_recording(pipe, ticks, ticks.participant, ticks.steps)
+    probs, fp32 = frozen_decisions(pipe, rec)
+    out: dict[str, Any] = {
+        "participant": ticks.participant,
+        "seed": 0,
+        "protocol": "frozen",
+        "n_steps": int(rec.labels.size),
+    }
+    out["nets"] = {n: net_entry(probs[n], rec.labels, config, fp32=fp32[n]) for n in nets}
+    out["baselines"] = {}
+    return out

@@ -1,0 +1,157 @@
+"""Model files: a trained pipeline's learned state, one safetensors file, no pickle (docs/models.md).
+
+A model holds the arrays of :meth:`Pipeline.state_arrays` (prototypes, GVF weights, every policy net's
+weights, optimizer and replay buffer) with the GVF traces cleared, plus a JSON header: the format, the
+montage (signal names, kinds, units, ranges), the terrains, the digest of the config sections that
+shape the learned arrays (``montage``, ``terrains``, ``skc``, ``gvf``, ``policy`` without ``init``),
+the full config digest, the nets, and where it was trained (``trained_on``: synthetic, hugadb, logs,
+csv; participants; ticks). :func:`apply_model` refuses a model whose montage, terrains or shaping
+digest differ from the pipeline's config, naming what differs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from safetensors import SafetensorError
+from safetensors.numpy import load_file, save_file
+
+from exo_daemon.config import Config, digest, to_mapping
+
+FORMAT = "exo-daemon-model/1"
+PACKAGED_PREFIX = "packaged:"
+#: Shipped models (``exo_daemon/models/<name>.safetensors``): what each was trained on is in its header.
+PACKAGED_MODELS = ("paper_synthetic", "hugadb_acc_emg")
+SIMULATED = "synthetic"
+
+
+class ModelError(ValueError):
+    """A model file that cannot be used here; the message names the file and the reason."""
+
+
+@dataclass(frozen=True, slots=True)
+class Model:
+    """A loaded model file: its header and its arrays."""
+
+    path: str
+    header: dict[str, Any]
+    arrays: dict[str, NDArray[np.generic]]
+
+    @property
+    def trained_on(self) -> str:
+        return str(self.header.get("trained_on", ""))
+
+
+def shaping_digest(config: Config) -> str:
+    """Digest of what fixes the learned arrays' meaning: montage, terrains, SKC, GVFs, the nets' shape."""
+    policy = dataclasses.replace(config.policy, init="", init_allow_simulated=False)
+    return digest({"montage": config.montage, "terrains": config.terrains, "skc": config.skc,
+                   "gvf": config.gvf, "policy": policy, "learner": config.learner})  # fmt: skip
+
+
+def montage_header(config: Config) -> list[dict[str, Any]]:
+    return list(to_mapping(config.montage)["signals"])
+
+
+def save_model(path: str | Path, pipeline: Any, info: dict[str, Any]) -> Path:
+    """Write ``pipeline``'s learned state and ``info`` (trained_on, participants, ...) to ``path``."""
+    arrays = pipeline.state_arrays()
+    for key in list(arrays):  # a model starts a new stream: no trace, no pending transition
+        if key.startswith("gvf/") and key.rsplit("/", 1)[-1] in ("e", "v", "v_old"):
+            arrays[key] = np.zeros_like(arrays[key])
+    arrays["gvf/x"] = np.zeros(0, dtype=np.int64)
+    arrays["state/last"] = np.full_like(arrays["state/last"], 0.5)
+    arrays["pipeline/counters"] = np.zeros(2, dtype=np.int64)
+    config: Config = pipeline.config
+    header = {
+        "format": FORMAT,
+        "montage_name": config.montage.name,
+        "montage": montage_header(config),
+        "terrains": list(config.terrains),
+        "shaping_digest": shaping_digest(config),
+        "config_digest": digest(config),
+        "nets": list(pipeline.policies),
+        "deployed": pipeline.deployed,
+        **info,
+    }
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    contiguous = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
+    save_file(contiguous, str(tmp), metadata={"header": json.dumps(header, sort_keys=True)})
+    tmp.replace(out)
+    return out
+
+
+def resolve(spec: str) -> Path:
+    """A model path, or ``packaged:NAME`` for a shipped model."""
+    if spec.startswith(PACKAGED_PREFIX):
+        name = spec[len(PACKAGED_PREFIX) :]
+        if name not in PACKAGED_MODELS:
+            raise ModelError(f"no packaged model {name!r}; shipped: {', '.join(PACKAGED_MODELS)}")
+        return Path(str(resources.files("exo_daemon").joinpath("models", f"{name}.safetensors")))
+    return Path(spec)
+
+
+def load_model(spec: str) -> Model:
+    """Read a model file (no pickle: safetensors arrays and a JSON header); errors name the file."""
+    path = resolve(spec)
+    try:
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="numpy") as f:
+            meta = f.metadata() or {}
+        arrays = load_file(str(path))
+    except FileNotFoundError:
+        raise ModelError(f"model {spec}: no such file ({path})") from None
+    except (SafetensorError, OSError, ValueError) as err:
+        raise ModelError(f"model {spec}: not a readable safetensors file ({err})") from None
+    try:
+        header = json.loads(meta.get("header", ""))
+    except json.JSONDecodeError:
+        raise ModelError(f"model {spec}: its header is not JSON") from None
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise ModelError(f"model {spec}: not an {FORMAT} file")
+    return Model(str(path), header, arrays)
+
+
+def check_compatible(model: Model, config: Config, real_sensors: bool = False) -> None:
+    """Raise :class:`ModelError` naming the first thing that makes ``model`` unusable under ``config``."""
+    h, name = model.header, model.path
+    if h.get("montage") != montage_header(config):
+        theirs = [s.get("name") for s in h.get("montage", []) if isinstance(s, dict)]
+        raise ModelError(
+            f"model {name}: trained on montage {h.get('montage_name')!r} {theirs}, "
+            f"not this config's {config.montage.name!r} {list(config.montage.names)}"
+        )
+    if h.get("terrains") != list(config.terrains):
+        raise ModelError(f"model {name}: terrains {h.get('terrains')} differ from {list(config.terrains)}")
+    if h.get("shaping_digest") != shaping_digest(config):
+        raise ModelError(
+            f"model {name}: trained with other skc/gvf/policy/learner settings than this config's "
+            "(see docs/models.md: train a model for this config)"
+        )
+    if real_sensors and model.trained_on == SIMULATED and not config.policy.init_allow_simulated:
+        raise ModelError(
+            f"model {name}: trained on simulated participants; refused on real sensors "
+            "(set policy.init_allow_simulated: true to force it)"
+        )
+
+
+def apply_model(pipeline: Any, model: Model, real_sensors: bool = False) -> None:
+    """Start ``pipeline`` from ``model`` (every net the pipeline runs must be in it)."""
+    check_compatible(model, pipeline.config, real_sensors)
+    missing = [n for n in pipeline.policies if n not in model.header.get("nets", [])]
+    if missing:
+        raise ModelError(f"model {model.path}: holds no {missing} net (it has {model.header.get('nets')})")
+    try:
+        pipeline.load_state_arrays(model.arrays)
+    except ValueError as err:
+        raise ModelError(f"model {model.path}: {err}") from None

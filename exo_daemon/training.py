@@ -1,0 +1,188 @@
+"""Population training: learn a pipeline's state offline from labelled recordings (docs/models.md).
+
+Two stages, each the daemon's own code:
+
+1. **Label-free stages, streamed.** Every recording runs tick by tick, in order, through
+   :meth:`Pipeline.sense` and the GVFs' TOTD step (Algorithm 2), one recording after another, so the
+   GVF weights at the end are those a daemon would hold after walking them all, and every tick's
+   predictions V' are the ones the daemon would have fed its policy.
+2. **Policy nets, offline.** Each net is trained on all labelled ticks at once: shuffled minibatches,
+   AdamW with a one-cycle learning-rate schedule, dropout, Gaussian input noise and label smoothing
+   (regularizers against overfitting the training participants). Its ``signals`` input is standardized
+   for training and the affine map is then folded exactly into the first layer
+   (W' = W / σ, b' = b − W' μ), so the deployed net takes the daemon's raw inputs. The replay buffer is
+   then filled with a class-balanced sample of the training ticks (CLEAR: what the daemon replays while
+   it personalizes), and the int8 net is built from it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from exo_daemon.config import Config
+from exo_daemon.pipeline import Pipeline, PolicyUnit
+from exo_daemon.policy.nets import PolicyNet, build_net
+
+FloatArray = NDArray[np.float64]
+Progress = Callable[[int], None]
+
+
+@dataclass(frozen=True, slots=True)
+class FitOptions:
+    """The offline optimizer's settings (chosen on development participants: docs/results/)."""
+
+    epochs: int = 5
+    batch: int = 256
+    lr: float = 1e-3  # the one-cycle schedule peaks at 3 × lr
+    weight_decay: float = 1e-2
+    dropout: float = 0.3
+    noise: float = 0.5  # SD of Gaussian noise on the standardized signals input
+    label_smoothing: float = 0.1
+    class_balance: float = 0.0  # loss weight ∝ (1 / class frequency) ** class_balance
+
+
+@dataclass(slots=True)
+class SensedRecording:
+    """The label-free stages' output for one recording, tick by tick."""
+
+    participant: str
+    states: FloatArray  # [T, n_signals]
+    predictions: FloatArray  # [T, n_gvfs], V' before each tick's TOTD step
+    windowed: FloatArray  # [T, n_windowed] (empty columns when no net takes them)
+    labels: NDArray[np.int64]  # [T], −1 = unlabelled
+
+    def inputs(self, unit: PolicyUnit) -> tuple[FloatArray, FloatArray]:
+        return (self.windowed if unit.windowed else self.states), self.predictions
+
+
+def sense_recording(
+    pipeline: Pipeline, ticks: Iterable[tuple[object, int | None]], participant: str, steps: int,
+    progress: Progress | None = None, learn_gvfs: bool = True,
+) -> SensedRecording:  # fmt: skip
+    """Stream one recording through the label-free stages (GVFs learning unless ``learn_gvfs`` is off)."""
+    pipeline.start_recording()
+    n_p = pipeline.gvfs.n_gvfs
+    n_w = sum(w.size for w in pipeline.windows) if pipeline.uses_windows else 0
+    states = np.zeros((steps, pipeline.normalizer.size))
+    preds = np.zeros((steps, n_p))
+    windowed = np.zeros((steps, n_w))
+    labels = np.full(steps, -1, dtype=np.int64)
+    t = 0
+    for t, (sample_set, label) in enumerate(ticks):
+        sensed = pipeline.sense(sample_set)  # type: ignore[arg-type]
+        if learn_gvfs:
+            pipeline.learn_gvfs()
+        states[t], preds[t], windowed[t] = sensed.state, sensed.predictions, sensed.windowed
+        labels[t] = -1 if label is None else label
+        if progress is not None and (t + 1) % 1000 == 0:
+            progress(1000)
+    if progress is not None:
+        progress((t + 1) % 1000)
+    pipeline.gvfs.drop_pending()
+    return SensedRecording(participant, states, preds, windowed, labels)
+
+
+def _fold_standardization(net: PolicyNet, n_signals: int, mu: FloatArray, sd: FloatArray) -> None:
+    """Make ``net(x)`` equal the trained ``net((x − μ) / σ)`` on its first ``n_signals`` inputs."""
+    first = net.encoder[0]
+    assert isinstance(first, torch.nn.Linear)
+    with torch.no_grad():
+        w = first.weight[:, :n_signals] / torch.from_numpy(sd.astype(np.float32))
+        first.bias.sub_(w @ torch.from_numpy(mu.astype(np.float32)))
+        first.weight[:, :n_signals] = w
+
+
+def fit_net(
+    unit: PolicyUnit, config: Config, signals: FloatArray, predictions: FloatArray,
+    labels: NDArray[np.int64], opts: FitOptions, seed: int,
+) -> int:  # fmt: skip
+    """Train ``unit.net`` offline on labelled ticks (in place); returns the number of optimizer steps."""
+    net = unit.net
+    n_t = net.n_terrains
+    mu = signals.mean(axis=0)
+    sd = signals.std(axis=0) + 1e-6
+    fresh = build_net(net.kind, net.n_signals, net.n_predictions, n_t, config.policy)
+    x = torch.from_numpy(((signals - mu) / sd).astype(np.float32))
+    p = torch.from_numpy(predictions.astype(np.float32))
+    y = torch.from_numpy(labels)
+    counts = np.bincount(labels, minlength=n_t).astype(np.float64)
+    weight = None
+    if opts.class_balance > 0:
+        inv = np.where(counts > 0, counts.sum() / (n_t * np.maximum(counts, 1.0)), 0.0)
+        weight = torch.from_numpy((inv**opts.class_balance).astype(np.float32))
+    gen = torch.Generator().manual_seed(seed)
+    optim = torch.optim.AdamW(fresh.parameters(), lr=opts.lr, weight_decay=opts.weight_decay)
+    per_epoch = math.ceil(len(y) / opts.batch)
+    sched = torch.optim.lr_scheduler.OneCycleLR(
+        optim, max_lr=3 * opts.lr, total_steps=opts.epochs * per_epoch
+    )
+    steps = 0
+    for _ in range(opts.epochs):
+        for idx in torch.randperm(len(y), generator=gen).split(opts.batch):
+            xb = x[idx] + opts.noise * torch.randn(len(idx), x.shape[1], generator=gen)
+            logits = fresh(xb, p[idx], dropout=opts.dropout)
+            loss = torch.nn.functional.cross_entropy(
+                logits, y[idx], weight=weight, label_smoothing=opts.label_smoothing
+            )
+            optim.zero_grad()
+            loss.backward()
+            optim.step()
+            sched.step()
+            steps += 1
+    _fold_standardization(fresh, net.n_signals, mu, sd)
+    with torch.no_grad():  # copy into the learner's flat parameter views, in place
+        for dst, src in zip(net.parameters(), fresh.parameters(), strict=True):
+            dst.copy_(src)
+    return steps
+
+
+def fill_replay(
+    unit: PolicyUnit, signals: FloatArray, predictions: FloatArray, labels: NDArray[np.int64], seed: int
+) -> None:
+    """Fill the net's replay buffer with a class-balanced sample of the training ticks."""
+    buf = unit.learner.buffer
+    rng = np.random.default_rng(seed)
+    classes = [np.flatnonzero(labels == c) for c in range(unit.net.n_terrains)]
+    classes = [c for c in classes if c.size]
+    per = buf.capacity // len(classes)
+    rows = np.concatenate([rng.choice(c, size=per, replace=c.size < per) for c in classes])
+    rows = np.concatenate([rows, rng.choice(labels.size, size=buf.capacity - rows.size)])
+    rng.shuffle(rows)
+    buf.signals[:] = signals[rows]
+    buf.predictions[:] = predictions[rows]
+    buf.labels[:] = labels[rows]
+    buf.seen = buf.capacity
+
+
+def train(
+    config: Config,
+    recordings: Sequence[SensedRecording],
+    pipeline: Pipeline,
+    opts: FitOptions = FitOptions(),
+    seed: int = 0,
+) -> dict[str, int]:
+    """Stage 2 on ``pipeline`` (whose GVFs stage 1 trained): fit every net, fill replay, build int8.
+
+    Returns each net's optimizer step count. The learner's update counter is set to it, so the
+    decision stage treats the net as trained (``safety.min_learner_updates``).
+    """
+    steps: dict[str, int] = {}
+    labelled = [r for r in recordings if (r.labels >= 0).any()]
+    if not labelled:
+        raise ValueError("no labelled ticks to train on")
+    for name, unit in pipeline.policies.items():
+        sig = np.concatenate([r.inputs(unit)[0][r.labels >= 0] for r in labelled])
+        pred = np.concatenate([r.predictions[r.labels >= 0] for r in labelled])
+        lab = np.concatenate([r.labels[r.labels >= 0] for r in labelled])
+        steps[name] = fit_net(unit, config, sig, pred, lab, opts, seed + config.policy.seed)
+        fill_replay(unit, sig, pred, lab, seed + config.learner.seed)
+        unit.learner.updates = steps[name]
+        unit.version = 0
+        pipeline.requantize(name)  # a full build, calibrated on the replay buffer
+    return steps

@@ -1,0 +1,110 @@
+"""``exo-daemon train``: a population-trained model from labelled recordings (docs/models.md).
+
+    exo-daemon train --dataset synthetic|hugadb|logs --data DIR --out MODEL [--montage full|acc_emg]
+                     [--config PATH] [--participants 01 02 ...] [--nets NET,...] [--seed N]
+
+Streams every participant's recording through the label-free stages (the GVFs learn across them, in
+order), trains the policy nets offline on all labelled ticks, fills their replay buffers with a
+class-balanced sample, builds the int8 nets and writes one safetensors model file. Exit status: 0
+written, 2 bad arguments or unreadable data.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from exo_daemon.config import ConfigError
+
+MODEL_SUFFIX = ".safetensors"
+
+
+def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register the ``train`` subcommand."""
+    from exo_daemon.evaluation import sources
+    from exo_daemon.evaluation.cli import DEFAULT_HUGADB
+
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "train",
+        help="train a model (GVFs and policy nets) offline on labelled participants",
+        description=__doc__.split("\n\n")[0] if __doc__ else None,
+    )
+    p.add_argument("--dataset", required=True, choices=sources.DATASETS)
+    p.add_argument("--data", metavar="DIR", help=f"dataset folder (hugadb default: {DEFAULT_HUGADB})")
+    p.add_argument("--out", metavar="MODEL", required=True, help=f"the model file to write ({MODEL_SUFFIX})")
+    p.add_argument("--montage", choices=("full", "acc_emg"), help="HuGaDB montage (hugadb, logs of HuGaDB)")
+    p.add_argument("--config", metavar="PATH", help="a config file instead of the dataset's packaged one")
+    p.add_argument("--participants", nargs="+", metavar="ID", help="participant ids (default: all)")
+    p.add_argument("--nets", help="comma-separated nets to train (default: the config's policy.net)")
+    p.add_argument("--scenario", default=sources.DEFAULT_SCENARIO, help="firmware_sim scenario (synthetic)")
+    p.add_argument("--max-steps", type=int, metavar="N", help="at most N ticks per participant")
+    p.add_argument("--seed", type=int, default=0, help="offset of every random seed (default 0)")
+    p.set_defaults(func=run_train)
+    return p
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """Train and write the model the arguments describe."""
+    from tqdm import tqdm
+
+    from exo_daemon.evaluation import cli as eval_cli
+    from exo_daemon.evaluation import sources
+    from exo_daemon.evaluation.runner import with_seed
+    from exo_daemon.model import save_model
+    from exo_daemon.pipeline import Pipeline
+    from exo_daemon.policy.nets import NET_KINDS
+    from exo_daemon.training import FitOptions, sense_recording, train
+
+    try:
+        data = args.data or (eval_cli.DEFAULT_HUGADB if args.dataset == "hugadb" else "")
+        if args.dataset != "synthetic" and not data:
+            raise sources.SourceError(f"--dataset {args.dataset} needs --data DIR")
+        config = with_seed(eval_cli._config(args), args.seed)
+        nets = [n.strip() for n in (args.nets or config.policy.net).split(",") if n.strip()]
+        bad = [n for n in nets if n not in NET_KINDS]
+        if bad:
+            raise sources.SourceError(f"--nets: unknown {bad}; allowed: {', '.join(NET_KINDS)}")
+        config = dataclasses.replace(config, policy=dataclasses.replace(config.policy, net=nets[0]))  # type: ignore[arg-type]
+        pids = eval_cli._participants(args, data)
+        ticks = [
+            sources.open_participant(
+                args.dataset, data, p, config, args.max_steps, args.montage or "full", args.scenario
+            )
+            for p in pids
+        ]
+    except (sources.SourceError, ConfigError) as err:
+        print(f"exo-daemon train: {err}", file=sys.stderr)
+        return 2
+    started = time.monotonic()
+    pipe = Pipeline(config, nets=tuple(nets))
+    total = sum(t.steps for t in ticks)
+    with tqdm(total=total, desc="label-free stages", unit="tick", file=sys.stderr, disable=None) as bar:
+        recs = [sense_recording(pipe, t, t.participant, t.steps, bar.update) for t in ticks]
+    opts = FitOptions()
+    try:
+        steps = train(config, recs, pipe, opts, args.seed)
+    except ValueError as err:
+        print(f"exo-daemon train: {err}", file=sys.stderr)
+        return 2
+    info = {
+        "trained_on": args.dataset,
+        "participants": pids,
+        "ticks": total,
+        "labelled_ticks": int(sum((r.labels >= 0).sum() for r in recs)),
+        "scenario": args.scenario if args.dataset == "synthetic" else None,
+        "fit": dataclasses.asdict(opts),
+        "optimizer_steps": steps,
+        "seed": args.seed,
+        "code_commit": eval_cli._git_commit(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    out = save_model(Path(args.out), pipe, info)
+    print(
+        f"wrote {out}: nets {', '.join(nets)} trained on {len(pids)} {args.dataset} participants "
+        f"({total} ticks) in {time.monotonic() - started:.0f} s"
+    )
+    return 0
