@@ -18,6 +18,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import can
+import yaml
 
 from exo_daemon.config import Config, ConfigError, default_config, load_config
 
@@ -95,9 +96,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (ValueError, ConfigError, OSError, can.CanError) as exc:
-        print(f"firmware-sim: error: {exc}", file=sys.stderr)
+    except (ValueError, ConfigError, OSError, can.CanError, yaml.YAMLError) as exc:
+        print(f"firmware-sim: error: {_one_line(exc, args)}", file=sys.stderr)
         return 2
+
+
+def _one_line(exc: BaseException, args: argparse.Namespace) -> str:
+    """The error on one line, naming the scenario file when the error came from reading it."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    config = getattr(args, "config", None)
+    if isinstance(exc, ConfigError) and config and config not in text:
+        return f"{config}: {text}"
+    scenario = getattr(args, "scenario", "")
+    if isinstance(exc, yaml.YAMLError | UnicodeDecodeError) and scenario and scenario not in text:
+        what = "not valid YAML" if isinstance(exc, yaml.YAMLError) else "not UTF-8 text"
+        return f"{scenario}: {what}: {text}"
+    return text
 
 
 if __name__ == "__main__":

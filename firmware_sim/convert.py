@@ -134,7 +134,14 @@ def convert_hugadb(
     if config.terrains != hugadb.TERRAINS:
         raise HugadbError(f"config terrains {config.terrains} differ from the reader's {hugadb.TERRAINS}")
     codec = hugadb_codec(config)
+    if not Path(in_dir).is_dir():
+        raise HugadbError(f"{in_dir}: no such folder")
     pids = list(participants) if participants else hugadb.list_participants(in_dir)
+    if not pids:
+        raise HugadbError(
+            f"{in_dir}: no HuGaDB recordings in this folder (expected HuGaDB_v1_various_<id>_<n>.txt); "
+            "nothing converted"
+        )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     done: list[ConvertedParticipant] = []

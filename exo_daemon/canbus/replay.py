@@ -23,10 +23,44 @@ from .ingest import IngestCore
 log = logging.getLogger(__name__)
 
 
+class LogError(ValueError):
+    """A log file that cannot be read: the message names the file and what is wrong with it."""
+
+
+LOG_SUFFIXES = (".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc")
+
+
 def read_log(path: str | Path) -> Iterator[can.Message]:
-    """Messages of a log file (.blf, .asc, .csv, .log, …), in file order."""
-    with can.LogReader(str(path)) as reader:
-        yield from reader
+    """Messages of a log file (.blf, .asc, .csv, .log, …), in file order.
+
+    Anything python-can's readers raise on a bad file (a corrupt BLF, a CSV that is not a python-can
+    log, an unknown suffix, bytes that are not text) becomes one :class:`LogError` naming the file, the
+    format and how far it got; so does a file that holds no frame at all.
+    """
+    name = Path(path)
+    fmt = name.suffix.lower() or "(no suffix)"
+    n = 0
+    try:
+        if not name.is_file():
+            raise LogError(f"{name}: no such file")
+        with can.LogReader(str(path)) as reader:
+            for msg in reader:
+                if not isinstance(msg, can.Message):
+                    raise LogError(f"{name}: not a CAN log ({fmt}): record {n + 1} is not a CAN frame")
+                n += 1
+                yield msg
+    except LogError:
+        raise
+    except Exception as err:  # python-can's readers raise whatever their parser hits
+        where = f"after {n} frame(s)" if n else "before the first frame"
+        what = str(err).splitlines()[0] if str(err) else type(err).__name__
+        if isinstance(err, ValueError) and "unknown" in what.lower() and "format" in what.lower():
+            raise LogError(
+                f"{name}: unknown log format {fmt!r}; readable: {', '.join(LOG_SUFFIXES)}"
+            ) from None
+        raise LogError(f"{name}: not a valid {fmt} CAN log ({where}): {type(err).__name__}: {what}") from None
+    if n == 0:
+        raise LogError(f"{name}: no CAN frames in it (an empty or header-only {fmt} log)")
 
 
 def lockstep(messages: Iterable[can.Message], core: IngestCore, rate_hz: float = 33.0) -> Iterator[SampleSet]:

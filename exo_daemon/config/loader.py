@@ -189,7 +189,8 @@ def parse_yaml(text: str, source: str = "<string>") -> Any:
         mark = getattr(err, "problem_mark", None)
         where = f" line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         raise ConfigError(
-            "", f"{source}:{where} is not valid YAML ({getattr(err, 'problem', err)})"
+            "",
+            f"{source}:{where} is not valid YAML ({' '.join(str(getattr(err, 'problem', None) or err).split())})",
         ) from None
     except Exception as err:  # PyYAML's constructors: `!!timestamp x`, ints of > 4300 digits, deep nesting
         raise ConfigError("", f"{source}: a value cannot be read ({type(err).__name__}: {err})") from None

@@ -14,7 +14,7 @@ from typing import Any
 import can
 
 from exo_daemon.canbus.ingest import CanIngest, IngestCore
-from exo_daemon.canbus.replay import lockstep, read_log, replay_onto_bus
+from exo_daemon.canbus.replay import LogError, lockstep, read_log, replay_onto_bus
 from exo_daemon.config import Config, ConfigError, default_config, load_config
 from exo_daemon.sample_set import SampleSet
 from exo_daemon.zenoh_link.publisher import ZenohOutputs
@@ -142,18 +142,27 @@ def replay_log(
     config = _load(config_path)
     if config is None:
         return 2
-    if not Path(log_path).exists():
-        print(f"exo-daemon: no such log: {log_path}", file=sys.stderr)
+    if not Path(log_path).is_file():
+        print(f"exo-daemon: {log_path}: no such log file", file=sys.stderr)
         return 2
-    if not lockstep:
-        bus = can.Bus(interface=config.can.interface, channel=config.can.channel, bitrate=config.can.bitrate)
-        try:
-            stats = replay_onto_bus(read_log(log_path), bus)
-        finally:
-            bus.shutdown()
-        print(f"replayed onto {config.can.interface}:{config.can.channel}: {stats}")
-        return 0
-    return _replay_lockstep(config, log_path, json_path)
+    try:
+        if not lockstep:
+            bus = can.Bus(
+                interface=config.can.interface, channel=config.can.channel, bitrate=config.can.bitrate
+            )
+            try:
+                stats = replay_onto_bus(read_log(log_path), bus)
+            finally:
+                bus.shutdown()
+            print(f"replayed onto {config.can.interface}:{config.can.channel}: {stats}")
+            return 0
+        return _replay_lockstep(config, log_path, json_path)
+    except LogError as err:  # one line naming the file and what is wrong; no traceback
+        print(f"exo-daemon: {err}", file=sys.stderr)
+        return 2
+    except (can.CanError, OSError) as err:
+        print(f"exo-daemon: replay of {log_path}: {type(err).__name__}: {err}", file=sys.stderr)
+        return 2
 
 
 def _replay_lockstep(config: Config, log_path: str, json_path: str | None) -> int:
