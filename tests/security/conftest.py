@@ -1,6 +1,6 @@
 """A throwaway PKI made with the openssl CLI at test time (no keys in the repo): a CA, the daemon's
-server certificate (SAN 127.0.0.1), two good client certificates of that CA and a rogue one from
-another CA. Every file is 0600, as the config's permission checks want."""
+server certificate (SAN 127.0.0.1), the same CA's certificate for another host name (SAN
+exo-other.example only), two good client certificates of that CA and a rogue one from another CA. Every file is 0600, as the config's permission checks want."""
 
 from __future__ import annotations
 
@@ -30,6 +30,7 @@ class PKI:
     viewer: Identity  # may only watch modes
     stranger: Identity  # signed by the CA, named in no ACL list
     rogue: Identity  # signed by rogue_ca
+    misnamed: Identity  # signed by the CA, but for another host (no 127.0.0.1 / localhost)
 
 
 def _run(*args: str) -> None:
@@ -48,15 +49,14 @@ def _ca(d: Path, name: str) -> Path:
     return pem
 
 
-def _leaf(d: Path, cn: str, ca: Path) -> Identity:
+def _leaf(d: Path, cn: str, ca: Path, san: str = "IP:127.0.0.1,DNS:localhost") -> Identity:
     key, csr, pem, ext = d / f"{cn}.key", d / f"{cn}.csr", d / f"{cn}.pem", d / f"{cn}.ext"
     _run(
         *("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes"),
         *("-keyout", str(key), "-out", str(csr), "-subj", f"/CN={cn}"),
     )
     ext.write_text(
-        "subjectAltName=IP:127.0.0.1,DNS:localhost\n"
-        "extendedKeyUsage=serverAuth,clientAuth\nbasicConstraints=CA:FALSE\n"
+        f"subjectAltName={san}\nextendedKeyUsage=serverAuth,clientAuth\nbasicConstraints=CA:FALSE\n"
     )
     _run(
         *("x509", "-req", "-in", str(csr), "-CA", str(ca), "-CAkey", str(ca.with_suffix(".key"))),
@@ -79,6 +79,7 @@ def pki(tmp_path_factory: pytest.TempPathFactory) -> PKI:
         _leaf(d, "dashboard", ca),
         _leaf(d, "stranger", ca),
         _leaf(d, "rogue", rogue_ca),
+        _leaf(d, "exo-daemon-elsewhere", ca, san="DNS:exo-other.example"),
     )
     for p in d.iterdir():
         p.chmod(0o600)

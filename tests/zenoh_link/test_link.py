@@ -12,7 +12,7 @@ import zenoh
 
 from exo_daemon.config import PAPER_TERRAINS, ConfigError, ZenohConfig, config_from_dict, digest
 from exo_daemon.zenoh_link import protocol as P
-from exo_daemon.zenoh_link.probe import ProbeProcess
+from exo_daemon.zenoh_link.probe import ENCODINGS, ProbeProcess
 from exo_daemon.zenoh_link.publisher import ZenohOutputs, publisher_matched
 from exo_daemon.zenoh_link.session import ZenohLinkError, open_session, zenoh_config
 
@@ -27,7 +27,7 @@ def make_outputs(link: Link, prefix: str, **kw: Any) -> ZenohOutputs:
 
 def test_mode_bytes_decoded_from_a_subscriber_in_another_process(link: Link, wait_until: WaitUntil) -> None:
     out = make_outputs(link, "t/xproc")
-    probe = ProbeProcess(link.endpoint, out.keys.mode, count=5)
+    probe = ProbeProcess(link.endpoint, out.keys.mode, count=5, encoding=ENCODINGS["mode"])
     try:
         probe.wait_ready()
         wait_until(out.mode_matched, "the probe's subscription")
@@ -43,6 +43,7 @@ def test_mode_bytes_decoded_from_a_subscriber_in_another_process(link: Link, wai
     finally:
         probe.kill()
         out.close()
+    assert probe.refused == 0  # every sample carried the protocol's encoding for the mode
     assert [raw for _, raw in got] == [P.encode_mode(m, 7) for m in sent]
     decoded = [P.decode_mode(raw, 7) for _, raw in got]
     assert decoded == sent
