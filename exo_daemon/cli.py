@@ -39,7 +39,7 @@ def _check_config(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from exo_daemon.daemon.run import run_service
 
-    return run_service(args.config)
+    return run_service(args.config, init=args.init)
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -52,6 +52,7 @@ def _demo(args: argparse.Namespace) -> int:
             json_path=args.json,
             participant=args.participant,
             warmup_s=args.warmup_seconds,
+            init=args.init,
             listen=args.listen,
         )
     except ZenohLinkError as err:  # e.g. --listen on a port in use
@@ -109,15 +110,20 @@ def build_parser() -> argparse.ArgumentParser:
         "run", help="run the service (systemd: Type=notify) on the configured CAN bus and Zenoh"
     )
     p.add_argument("--config", metavar="PATH", required=True, help="the YAML config (see check-config)")
+    p.add_argument(
+        "--init",
+        metavar="MODEL",
+        help="start from this model when no checkpoint exists (overrides policy.init)",
+    )
     p.set_defaults(func=_run)
 
     p = sub.add_parser(
         "demo",
         help="simulated sensor nodes + the daemon + a Zenoh subscriber on loopback; shows it learn",
         description="Runs firmware_sim on a python-can virtual bus, the daemon's real 33 Hz loop and a Zenoh "
-        "subscriber (peers on 127.0.0.1, no multicast). First the pipeline learns from a few simulated "
-        "minutes of the same participant in lockstep (as fast as it can); then, live, the user's selections "
-        "reach the daemon for the first two thirds and the last third shows the policy deciding on its own.",
+        "subscriber (peers on 127.0.0.1, no multicast). The daemon starts from the shipped population model "
+        "(trained on other simulated participants); live, the user's selections reach the daemon for the "
+        "first two thirds and the last third shows the controller deciding on its own.",
     )
     p.add_argument("--seconds", type=float, default=60.0, help="how long to run (default 60)")
     p.add_argument("--json", metavar="PATH", help="also write the summary as JSON to PATH")
@@ -125,8 +131,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--warmup-seconds",
         type=float,
-        default=300.0,
-        help="simulated seconds of walking learned in lockstep before the live run (default 300; 0: untrained)",
+        default=0.0,
+        help="simulated seconds of the same participant learned in lockstep before the live run (default 0)",
+    )
+    p.add_argument(
+        "--init",
+        metavar="MODEL",
+        default="packaged:paper_synthetic",
+        help="the model to start from (default: the shipped packaged:paper_synthetic; '' starts untrained)",
     )
     p.add_argument(
         "--listen",

@@ -3,7 +3,7 @@
 A model holds the arrays of :meth:`Pipeline.state_arrays` (prototypes, GVF weights, every policy net's
 weights, optimizer and replay buffer) with the GVF traces cleared, plus a JSON header: the format, the
 montage (signal names, kinds, units, ranges), the terrains, the digest of the config sections that
-shape the learned arrays (``montage``, ``terrains``, ``skc``, ``gvf``, ``policy`` without ``init``),
+shape the learned arrays (``montage``, ``terrains``, ``skc``, ``gvf``, ``policy`` without ``net`` and ``init``),
 the full config digest, the nets, and where it was trained (``trained_on``: synthetic, hugadb, logs,
 csv; participants; ticks). :func:`apply_model` refuses a model whose montage, terrains or shaping
 digest differ from the pipeline's config, naming what differs.
@@ -51,7 +51,8 @@ class Model:
 
 def shaping_digest(config: Config) -> str:
     """Digest of what fixes the learned arrays' meaning: montage, terrains, SKC, GVFs, the nets' shape."""
-    policy = dataclasses.replace(config.policy, init="", init_allow_simulated=False)
+    # which net is deployed, and where a model comes from, do not change what the arrays mean
+    policy = dataclasses.replace(config.policy, net="latent_gvf", init="", init_allow_simulated=False)
     return digest({"montage": config.montage, "terrains": config.terrains, "skc": config.skc,
                    "gvf": config.gvf, "policy": policy, "learner": config.learner})  # fmt: skip
 

@@ -48,13 +48,13 @@ class TickResult:
     tick: int
     state: FloatArray  # normalized signals, [0, 1]
     predictions: FloatArray  # GVF predictions (1 − γ)·V, normalized signal units, group-major
-    windowed: FloatArray  # windowed features of the state (empty when no net takes them)
     probs: NDArray[np.float32]
     terrain: int
     confidence: float
     model_version: int
     net_probs: Mapping[str, NDArray[np.float32]] = field(default_factory=dict)  # int8, every net
     net_probs_fp32: Mapping[str, NDArray[np.float32]] = field(default_factory=dict)  # float, if asked
+    windowed: FloatArray = field(default_factory=lambda: np.zeros(0))  # windowed features (if any net)
 
 
 @dataclass(slots=True)
@@ -148,13 +148,13 @@ class Pipeline:
             tick=self.tick,
             state=state,
             predictions=predictions,
-            windowed=sensed.windowed,
             probs=probs,
             terrain=terrain,
             confidence=float(probs[terrain]),
             model_version=self.policies[self.deployed].version,
             net_probs=net_probs,
             net_probs_fp32=fp32,
+            windowed=sensed.windowed,
         )
         self.tick += 1
         return result

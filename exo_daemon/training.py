@@ -13,6 +13,12 @@ Two stages, each the daemon's own code:
    (W' = W / σ, b' = b − W' μ), so the deployed net takes the daemon's raw inputs. The replay buffer is
    then filled with a class-balanced sample of the training ticks (CLEAR: what the daemon replays while
    it personalizes), and the int8 net is built from it.
+
+Optionally (``FitOptions.augment``) each training recording is also seen as other virtual wearers:
+copies whose inertial triplets are rotated by a small random rotation (sensor mounting), whose EMG and
+insole channels are scaled by a random gain (electrode placement, body weight) and whose goniometers are
+offset (calibration). The copies' windowed features are recomputed; their GVF predictions are the
+original recording's (the GVFs are not re-run on them).
 """
 
 from __future__ import annotations
@@ -25,12 +31,14 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from exo_daemon.config import Config
+from exo_daemon.config import Config, MontageConfig
+from exo_daemon.features.window import window_features
 from exo_daemon.pipeline import Pipeline, PolicyUnit
 from exo_daemon.policy.nets import PolicyNet, build_net
 
 FloatArray = NDArray[np.float64]
 Progress = Callable[[int], None]
+SD_FLOOR = 0.01
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,6 +53,10 @@ class FitOptions:
     noise: float = 0.5  # SD of Gaussian noise on the standardized signals input
     label_smoothing: float = 0.1
     class_balance: float = 0.0  # loss weight ∝ (1 / class frequency) ** class_balance
+    augment: int = 0  # virtual-wearer copies of each training recording
+    rotate_deg: float = 15.0  # SD of each inertial sensor's rotation, per copy
+    gain_sd: float = 0.2  # SD of log-gain of EMG and insole channels, per copy
+    offset_deg: float = 2.0  # SD of goniometer offsets, per copy
 
 
 @dataclass(slots=True)
@@ -106,7 +118,9 @@ def fit_net(
     net = unit.net
     n_t = net.n_terrains
     mu = signals.mean(axis=0)
-    sd = signals.std(axis=0) + 1e-6
+    # a floor: an input that hardly varies in training is not blown up (its folded weights stay in the
+    # int8 grid of the others); 0.01 is 1 % of the normalized range
+    sd = np.maximum(signals.std(axis=0), SD_FLOOR)
     fresh = build_net(net.kind, net.n_signals, net.n_predictions, n_t, config.policy)
     x = torch.from_numpy(((signals - mu) / sd).astype(np.float32))
     p = torch.from_numpy(predictions.astype(np.float32))
@@ -140,6 +154,63 @@ def fit_net(
         for dst, src in zip(net.parameters(), fresh.parameters(), strict=True):
             dst.copy_(src)
     return steps
+
+
+def _triplets(montage: MontageConfig) -> list[list[int]]:
+    """Consecutive x, y, z channels of one inertial sensor (same kind, same name but the last letter)."""
+    sig = montage.signals
+    out = []
+    for i in range(len(sig) - 2):
+        a, b, c = sig[i : i + 3]
+        if a.kind in ("accelerometer", "gyroscope") and a.kind == b.kind == c.kind:
+            stems = {s.name[:-1] for s in (a, b, c)}
+            if len(stems) == 1 and [s.name[-1] for s in (a, b, c)] == ["x", "y", "z"]:
+                out.append([i, i + 1, i + 2])
+    return out
+
+
+def _rotation(rng: np.random.Generator, sd_rad: float) -> FloatArray:
+    """A random rotation matrix (Rodrigues) about a random axis by an angle of SD ``sd_rad`` per axis."""
+    v = rng.normal(0.0, sd_rad, 3)
+    theta = float(np.linalg.norm(v))
+    if theta == 0.0:
+        return np.eye(3)
+    k = v / theta
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(theta) * kx + (1 - np.cos(theta)) * (kx @ kx)
+
+
+def augment_states(
+    states: FloatArray, montage: MontageConfig, rng: np.random.Generator, opts: FitOptions
+) -> FloatArray:
+    """One virtual wearer: the normalized ``states`` of a recording, transformed as the module says."""
+    lo = np.array([s.min for s in montage.signals])
+    span = np.array([s.max - s.min for s in montage.signals])
+    x = lo + states * span  # physical units
+    for tri in _triplets(montage):
+        x[:, tri] = x[:, tri] @ _rotation(rng, np.deg2rad(opts.rotate_deg)).T
+    for i, s in enumerate(montage.signals):
+        if s.kind in ("emg", "insole"):
+            x[:, i] = s.min + (x[:, i] - s.min) * np.exp(rng.normal(0.0, opts.gain_sd))
+        elif s.kind == "goniometer":
+            x[:, i] += rng.normal(0.0, opts.offset_deg)
+    return np.asarray(np.clip((x - lo) / span, 0.0, 1.0), dtype=np.float64)
+
+
+def augmented(
+    config: Config, rec: SensedRecording, opts: FitOptions, rng: np.random.Generator
+) -> list[SensedRecording]:
+    """``opts.augment`` virtual-wearer copies of a sensed recording (GVF predictions kept)."""
+    out = []
+    for _ in range(opts.augment):
+        states = augment_states(rec.states, config.montage, rng, opts)
+        windowed = (
+            np.concatenate([window_features(states, w) for w in config.policy.windows], axis=1)
+            if rec.windowed.shape[1]
+            else rec.windowed
+        )
+        out.append(SensedRecording(rec.participant, states, rec.predictions, windowed, rec.labels))
+    return out
 
 
 def fill_replay(
@@ -176,6 +247,9 @@ def train(
     labelled = [r for r in recordings if (r.labels >= 0).any()]
     if not labelled:
         raise ValueError("no labelled ticks to train on")
+    if opts.augment:
+        rng = np.random.default_rng(seed + 0xA06)
+        labelled = labelled + [c for r in labelled for c in augmented(config, r, opts, rng)]
     for name, unit in pipeline.policies.items():
         sig = np.concatenate([r.inputs(unit)[0][r.labels >= 0] for r in labelled])
         pred = np.concatenate([r.predictions[r.labels >= 0] for r in labelled])

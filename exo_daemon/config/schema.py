@@ -103,11 +103,13 @@ class PolicyConfig:
     ``init_allow_simulated`` is set, so it never drives real sensors by default (docs/models.md).
     """
 
-    net: Literal["control", "input_gvf", "latent_gvf", "multiscale_gvf", "windowed_latent_gvf"] = "latent_gvf"
+    net: Literal["control", "input_gvf", "latent_gvf", "multiscale_gvf", "windowed_latent_gvf"] = (
+        "windowed_latent_gvf"
+    )
     encoder: tuple[int, ...] = field(default=(64, 32), metadata={"min_len": 1})
     head: tuple[int, ...] = (32,)
     seed: int = field(default=0, metadata={"range": (0, None)})
-    windows: tuple[int, ...] = field(default=(10, 33), metadata={"min_len": 1})
+    windows: tuple[int, ...] = field(default=(10, 33, 66), metadata={"min_len": 1})
     init: str = ""
     init_allow_simulated: bool = False
 

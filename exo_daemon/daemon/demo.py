@@ -3,11 +3,12 @@
 firmware_sim walks a simulated participant over every terrain, twice, sending frames on a python-can
 ``virtual`` bus at 33 Hz; the daemon runs its real loop on it and publishes over a Zenoh peer listening
 on 127.0.0.1 (multicast scouting off); a second Zenoh session subscribes to the mode like a dashboard
-would. Before the live run the daemon's pipeline learns, in lockstep and as fast as it can, from a
-few simulated minutes of the same participant walking every terrain (the user having worn the exo
-before; ``warmup_s``, 0 to start untrained). Live, for the first two thirds the user's mode selections
-reach the daemon (it keeps learning from them); in the last third they are withheld, so what is shown
-there is the policy's own decision.
+would. The daemon starts from the shipped population model (``packaged:paper_synthetic``, trained on
+other simulated participants; docs/models.md), so the participant walking is one it has never seen.
+Optionally (``warmup_s``) it first learns, in lockstep, from simulated minutes of the same participant.
+Live, for the first two thirds the user's mode selections reach the daemon (it keeps learning from
+them); in the last third they are withheld, so what is scored there is the controller deciding alone:
+the published mode (after the confidence gate), the int8 net's raw votes and the transition latency.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import zenoh
 
 from exo_daemon.canbus.ingest import CanIngest
 from exo_daemon.config import Config, default_config
+from exo_daemon.evaluation import metrics
 from exo_daemon.zenoh_link import protocol as P
 from exo_daemon.zenoh_link.publisher import ZenohOutputs
 from exo_daemon.zenoh_link.session import loopback_endpoint, open_session
@@ -41,6 +43,7 @@ log = logging.getLogger(__name__)
 
 
 DEMO_SEGMENT_S = 4.0
+DEMO_MODEL = "packaged:paper_synthetic"
 
 
 def demo_scenario(seconds: float, terrains: tuple[str, ...]) -> Scenario:
@@ -219,19 +222,23 @@ def run_demo(
     seconds: float = 60.0,
     json_path: str | None = None,
     participant: int = 0,
-    warmup_s: float = 300.0,
+    warmup_s: float = 0.0,
     listen: str | None = None,
+    init: str = DEMO_MODEL,
 ) -> dict[str, Any]:
-    """Warm up (``warmup_s`` simulated seconds in lockstep), then run the demo for ``seconds`` of real
-    time; prints live lines and returns the summary."""
+    """Start from ``init`` (empty: untrained), warm up (``warmup_s`` simulated seconds in lockstep),
+    then run the demo for ``seconds`` of real time; prints live lines and returns the summary."""
     train_until = seconds * 2.0 / 3.0
-    rig = SimRig(seconds, participant, labels_until_s=train_until, listen=listen)
+    base = default_config()
+    config = dataclasses.replace(base, policy=dataclasses.replace(base.policy, init=init))
+    rig = SimRig(seconds, participant, labels_until_s=train_until, listen=listen, config=config)
     print(watch_commands(rig.endpoint, rig.config.zenoh.prefix), flush=True)
     warm = warm_up(rig, warmup_s, participant)
     terrains = rig.config.terrains
     subscriber = _ModeSubscriber(rig.endpoint, rig.config.zenoh.prefix, len(terrains))
     time.sleep(0.5)  # let the subscriber's session connect
-    scored = {"train": [0, 0], "test": [0, 0], "policy": [0, 0]}
+    scored = {"train": [0, 0], "test": [0, 0], "policy": [0, 0], "policy_test": [0, 0]}
+    withheld: dict[str, list[int]] = {"truth": [], "mode": []}
     next_print = [1.0]
     unit = rig.daemon.pipeline.policies[rig.daemon.pipeline.deployed]
 
@@ -242,12 +249,18 @@ def run_demo(
         phase = "train" if elapsed <= train_until else "test"
         scored[phase][0] += int(d.mode == rig.truth)
         scored[phase][1] += 1
+        if phase == "test":
+            withheld["truth"].append(rig.truth)
+            withheld["mode"].append(d.mode)
         r = rig.daemon.last_result
         if r is not None:  # test-then-train: the int8 net's vote before this tick's label reached it
             hit = int(r.terrain == rig.truth)
             recent.append(hit)
             scored["policy"][0] += hit
             scored["policy"][1] += 1
+            if phase == "test":
+                scored["policy_test"][0] += hit
+                scored["policy_test"][1] += 1
         if elapsed >= next_print[0]:
             next_print[0] += 2.0
             conf = 0.0 if d.confidence != d.confidence else d.confidence
@@ -265,8 +278,15 @@ def run_demo(
         "ticks": daemon.counters.ticks,
         "deadline_misses": int(daemon.loop.stats.misses),
         "accuracy": _ratio(*scored["test"]),
+        "policy_accuracy_withheld": _ratio(*scored["policy_test"]),
+        "transition_latency_s_median": round(
+            metrics.median_transition_latency_s(withheld["mode"], withheld["truth"], rig.config.loop.rate_hz),
+            3,
+        ),
         "accuracy_while_labelled": _ratio(*scored["train"]),
         "policy_prequential_accuracy": _ratio(*scored["policy"]),
+        "init": init,
+        "restore": daemon.restore_status,
         "mode_samples_received": subscriber.received,
         "mode_switches": daemon.counters.mode_switches,
         "faults": dict(daemon.counters.faults_seen),
@@ -323,9 +343,10 @@ def _format_summary(s: dict[str, Any]) -> str:
     return (
         f"\nsummary: {s['ticks']} ticks, {s['deadline_misses']} deadline misses, "
         f"tick p50 {t.get('work_p50_ms', 0):.2f} ms / p99 {t.get('work_p99_ms', 0):.2f} ms\n"
-        f"  accuracy while the user's selections were withheld: {s['accuracy']:.1%} "
-        f"(while labelled: {s['accuracy_while_labelled']:.1%}); the int8 policy's own votes, "
-        f"test-then-train over the whole run: {s['policy_prequential_accuracy']:.1%}\n"
+        f"  while the user's selections were withheld: published mode right {s['accuracy']:.1%}, "
+        f"the int8 net's raw votes right {s['policy_accuracy_withheld']:.1%}, median transition "
+        f"latency {s['transition_latency_s_median']:.2f} s\n"
+        f"  started from: {s['init'] or 'nothing (untrained)'} ({s['restore']})\n"
         f"  mode samples received by the subscriber: {s['mode_samples_received']}, "
         f"mode switches: {s['mode_switches']}, learner updates: {s['learner_updates']}, "
         f"int8 model version: {s['model_version']}\n"

@@ -41,7 +41,7 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", required=True, help="where the report and figures go")
     p.add_argument("--montage", choices=("full", "acc_emg"), help="HuGaDB montage (hugadb, logs of HuGaDB)")
     p.add_argument("--participants", nargs="+", metavar="ID", help="participant ids (default: all)")
-    p.add_argument("--nets", default=",".join(ALL_NETS), help="comma-separated nets (default: all four)")
+    p.add_argument("--nets", default=",".join(ALL_NETS), help="comma-separated nets (default: all five)")
     p.add_argument("--seeds", type=int, default=1, help="repetitions with different seeds (default 1)")
     p.add_argument("--jobs", type=int, default=2, help="parallel worker processes (default 2)")
     p.add_argument("--config", metavar="PATH", help="a config file instead of the dataset's packaged one")

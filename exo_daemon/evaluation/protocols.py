@@ -7,7 +7,7 @@ Every score here is on ticks whose labels the scored model never learned from:
   does not learn. Scored on those ticks. The GVFs learn on every tick (they need no labels).
 - ``lopo``: per participant, :mod:`exo_daemon.training` trains on all the others; the model then decides
   the participant's whole recording with no labels (``heldout``; GVFs learning), and, started again from
-  the same model, runs it test-then-train (``adapted``).
+  the same model, the deployed net runs it test-then-train (``adapted``).
 - ``frozen``: every participant decided by one given model, with no labels.
 
 Beside the nets, on the same ticks and the same training data: the majority class, and the field's
@@ -188,14 +188,13 @@ def run_lopo(
         "n_steps": int(y.size),
     }
     out["nets"] = {n: net_entry(probs[n], y, config, fp32=fp32[n]) for n in nets}
-    if adapted:
-        again = Pipeline(config, nets=tuple(nets))
+    if adapted:  # the deployed net only: a test-then-train pass per net would triple the run time
+        again = Pipeline(config, nets=(pipe.deployed,))
         again.load_state_arrays(_as_model(trained))
-        live = prequential_probs(again, fold.test)
-        for n in nets:
-            votes = live[n].argmax(axis=1).astype(np.int64)
-            out["nets"][n]["adapted"] = scores(votes, y, k)
-            out["nets"][n]["adapted_gate"] = gate_scores(live[n], y, config)
+        live = prequential_probs(again, fold.test)[pipe.deployed]
+        entry = out["nets"][pipe.deployed]
+        entry["adapted"] = scores(live.argmax(axis=1).astype(np.int64), y, k)
+        entry["adapted_gate"] = gate_scores(live, y, config)
     train_states = [r.states for r in train_recs]
     train_labels = [r.labels for r in train_recs]
     out["baselines"] = {

@@ -80,13 +80,14 @@ def stream(
     inputs = [
         (np.zeros((n_t, len(p.config.montage.signals))), np.zeros((n_t, p.gvfs.n_gvfs))) for p, _ in pipes
     ]
+    windowed = [np.zeros((n_t, sum(w.size for w in p.windows) if p.uses_windows else 0)) for p, _ in pipes]
     live = {n: np.zeros(n_t, dtype=np.int64) for n in nets}
     live_fp32 = {n: np.zeros(n_t, dtype=np.int64) for n in nets}
     for t, (sample_set, label) in enumerate(ticks):
         labels[t] = -1 if label is None else label
-        for (pipe, names), (states, predictions) in zip(pipes, inputs, strict=True):
+        for (pipe, names), (states, predictions), win in zip(pipes, inputs, windowed, strict=True):
             res = pipe.step(sample_set, label)
-            states[t], predictions[t] = res.state, res.predictions
+            states[t], predictions[t], win[t] = res.state, res.predictions, res.windowed
             for n in names:
                 live[n][t] = int(np.argmax(res.net_probs[n]))
                 live_fp32[n][t] = int(np.argmax(res.net_probs_fp32[n]))
@@ -95,8 +96,11 @@ def stream(
     if progress is not None:
         progress(n_t % 100)
     final = {
-        n: np.argmax(pipe.policies[n].int8.logits_batch(*arrays), axis=1).astype(np.int64)
-        for (pipe, names), arrays in zip(pipes, inputs, strict=True)
+        n: np.argmax(
+            pipe.policies[n].int8.logits_batch(win if pipe.policies[n].windowed else arrays[0], arrays[1]),
+            axis=1,
+        ).astype(np.int64)
+        for (pipe, names), arrays, win in zip(pipes, inputs, windowed, strict=True)
         for n in names
     }
     states, predictions = inputs[0]

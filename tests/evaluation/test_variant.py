@@ -11,7 +11,11 @@ from exo_daemon.config import ConfigError, config_from_dict
 from exo_daemon.evaluation import runner, sources, variant
 from exo_daemon.policy.nets import build_net
 
-SMALL = {"skc": {"prototypes": 400, "active": [40, 8, 2]}, "learner": {"requantize_every": 40}}
+SMALL = {
+    "skc": {"prototypes": 400, "active": [40, 8, 2]},
+    "learner": {"requantize_every": 40},
+    "policy": {"net": "latent_gvf"},
+}
 THREE = {"gvf": {"groups": [{"gamma": g} for g in (0.94, 0.8, 0.5)]}}
 
 
@@ -49,12 +53,13 @@ def test_multiscale_net_needs_several_timescales() -> None:
 
 def test_several_gvf_groups_stream_group_major() -> None:
     config = config_from_dict({**SMALL, **THREE})
-    ticks = sources.synthetic_ticks("01", config, max_steps=60)
+    ticks = sources.synthetic_ticks("01", config, max_steps=300)
     rec = runner.stream(config, ticks, ("input_gvf",))
-    assert rec.predictions.shape == (60, 90)
+    assert rec.predictions.shape == (300, 90)
     np.testing.assert_array_equal(rec.gammas, np.repeat([0.94, 0.8, 0.5], 30))
-    # the γ = 0.5 GVFs track their signal more closely than the γ = 0.94 ones
-    err = np.abs(rec.predictions[30:] - np.tile(rec.states[30:], 3)).reshape(30, 3, 30).mean(axis=(0, 2))
+    # the γ = 0.5 GVFs track their signal more closely than the γ = 0.94 ones (over 270 ticks: at 30 the
+    # two were within 2 % of each other, a near-tie that depended on the scenario's first terrain)
+    err = np.abs(rec.predictions[30:] - np.tile(rec.states[30:], 3)).reshape(270, 3, 30).mean(axis=(0, 2))
     assert err[2] < err[0]
 
 

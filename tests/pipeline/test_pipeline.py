@@ -9,7 +9,12 @@ from exo_daemon.config import config_from_dict
 from exo_daemon.pipeline import Pipeline
 from exo_daemon.sample_set import SampleSet
 
-SMALL = {"skc": {"prototypes": 600, "active": [60, 20, 5]}, "learner": {"requantize_every": 20}}
+# the paper's Latent-GVF net deployed (the windowed net has its own tests in tests/training)
+SMALL = {
+    "skc": {"prototypes": 600, "active": [60, 20, 5]},
+    "learner": {"requantize_every": 20},
+    "policy": {"net": "latent_gvf"},
+}
 
 
 def _run(n: int = 160) -> list[tuple[np.ndarray, ...]]:

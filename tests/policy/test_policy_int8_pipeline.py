@@ -22,7 +22,7 @@ from firmware_sim.participant import participant
 from firmware_sim.scenario import load_scenario
 
 N_TICKS, HELD_OUT = 2400, 800  # the last HELD_OUT ticks are evaluated (minus those in the buffer)
-SMALL = {"skc": {"prototypes": 500, "active": [50, 10, 3]}}  # smaller SKC for test speed
+SMALL = {"skc": {"prototypes": 500, "active": [50, 10, 3]}, "policy": {"net": "latent_gvf"}}  # smaller SKC
 
 
 @pytest.fixture(scope="module")

@@ -52,7 +52,7 @@ def test_trained_net_decides_a_recording_it_never_saw() -> None:
     pipe = Pipeline(c)
     rng = np.random.default_rng(1)
     recs = [_recording(rng, pipe, 1500, s) for s in (0.0, 0.05, -0.05)]
-    steps = train(c, recs, pipe, FitOptions(epochs=3), seed=0)
+    steps = train(c, recs, pipe, FitOptions(epochs=30), seed=0)  # 18 minibatches an epoch
     unit = pipe.policies[pipe.deployed]
     assert steps[pipe.deployed] == unit.learner.updates > 0
     test = _recording(rng, pipe, 1000, 0.02)
@@ -72,3 +72,26 @@ def test_replay_is_filled_class_balanced() -> None:
     counts = np.bincount(unit.learner.buffer.labels, minlength=2)
     assert len(unit.learner.buffer) == unit.learner.buffer.capacity
     assert abs(int(counts[1]) - int(counts[0])) <= 0.02 * counts.sum()  # 1 % of the ticks, half the buffer
+
+
+def test_augmented_wearers_rotate_inertial_triplets_and_scale_emg() -> None:
+    from exo_daemon.training import augment_states
+
+    c = small_config()
+    rng = np.random.default_rng(3)
+    states = rng.uniform(0.4, 0.6, size=(50, 20))  # well inside the ±2 g range: no clipping
+    aug = augment_states(
+        states, c.montage, np.random.default_rng(4), FitOptions(rotate_deg=20.0, gain_sd=0.3)
+    )
+    lo = np.array([s.min for s in c.montage.signals])
+    span = np.array([s.max - s.min for s in c.montage.signals])
+    x, y = lo + states * span, lo + aug * span
+    for k in range(6):  # each accelerometer's vector keeps its length, and turns
+        tri = slice(3 * k, 3 * k + 3)
+        np.testing.assert_allclose(
+            np.linalg.norm(y[:, tri], axis=1), np.linalg.norm(x[:, tri], axis=1), rtol=1e-9
+        )
+        assert not np.allclose(y[:, tri], x[:, tri])
+    ratio = y[:, 18:] / x[:, 18:]  # EMG: one gain per channel for the whole recording
+    np.testing.assert_allclose(ratio, ratio[:1].repeat(50, axis=0), rtol=1e-9)
+    assert not np.allclose(ratio, 1.0)

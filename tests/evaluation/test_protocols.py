@@ -1,0 +1,87 @@
+"""Held-out protocols: what is learned from never overlaps what is scored, end to end on small data."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from exo_daemon.cli import main
+from exo_daemon.config import config_from_dict, to_mapping
+from exo_daemon.evaluation import protocols, sources
+from exo_daemon.training import FitOptions
+
+SMALL = {"skc": {"prototypes": 300, "active": [30, 10]}, "learner": {"requantize_every": 50}}
+NETS = ("latent_gvf", "windowed_latent_gvf")
+
+
+def test_split_mask_puts_every_terrain_on_both_sides() -> None:
+    y = np.array([0] * 30 + [1] * 10 + [0] * 20 + [2] * 9 + [1] * 12 + [0] * 15 + [-1] * 3)
+    learn = protocols.split_mask(y)
+    for c in (0, 1, 2):
+        assert learn[y == c].any() and (~learn[y == c]).any(), c
+    assert not learn[y == -1].any()
+    # terrain 0 has three segments: the first two are learned, the last is held out
+    assert learn[:30].all() and learn[40:60].all() and not learn[81:96].any()
+    # terrain 2 has one segment: its first 2/3 (6 of 9 ticks)
+    assert learn[60:69].tolist() == [True] * 6 + [False] * 3
+
+
+def test_scores_ignore_masked_and_unlabelled_ticks() -> None:
+    y = np.array([0, 0, 1, 1, -1])
+    pred = np.array([0, 1, 1, 1, 0])
+    s = protocols.scores(pred, y, 2, mask=np.array([True, False, True, True, True]))
+    assert s["accuracy"] == 1.0 and s["balanced_accuracy"] == 1.0
+    assert protocols.scores(pred, y, 2)["accuracy"] == 0.75
+
+
+def test_lopo_fold_scores_the_held_out_participant_only() -> None:
+    config = config_from_dict(SMALL)
+    ticks = {p: sources.synthetic_ticks(p, config, max_steps=400) for p in ("11", "12", "13")}
+    fold = protocols.Fold(ticks["13"], [ticks["11"], ticks["12"]])
+    out = protocols.run_lopo(config, fold, NETS, seed=0, opts=FitOptions(epochs=2))
+    assert out["participant"] == "13" and out["n_steps"] == 400
+    assert "adapted" in out["nets"]["windowed_latent_gvf"] and "adapted" not in out["nets"]["latent_gvf"]
+    for net in NETS:
+        e = out["nets"][net]
+        for part in ("heldout", "adapted") if net == "windowed_latent_gvf" else ("heldout",):
+            assert 0.0 <= e[part]["accuracy"] <= 1.0
+            assert len(e[part]["per_terrain"]) == len(config.terrains)
+        assert set(e["gate"]) >= {"accuracy", "transition_latency_s_median", "false_switches_per_min"}
+        assert e["int8_agreement"] > 0.8
+    assert set(out["baselines"]) == {"majority", "lda"}
+    majority = np.bincount(np.r_[ticks["11"].labels, ticks["12"].labels]).argmax()
+    assert out["baselines"]["majority"]["accuracy"] == pytest.approx(np.mean(ticks["13"].labels == majority))
+
+
+def test_eval_cli_lopo_and_train_then_frozen(tmp_path: Path) -> None:
+    cfg = tmp_path / "small.yaml"
+    mapping = to_mapping(config_from_dict(SMALL))
+    mapping.pop("montage")
+    cfg.write_text(yaml.safe_dump(mapping), encoding="utf-8")
+    common = ["--dataset", "synthetic", "--config", str(cfg), "--max-steps", "300"]
+    nets = ["--nets", ",".join(NETS)]
+    out = tmp_path / "lopo"
+    assert main(["eval", *common, *nets, "--participants", "11", "12", "13", "--protocol", "lopo",
+                 "--seeds", "2", "--jobs", "1", "--out", str(out)]) == 0  # fmt: skip
+    report = json.loads((out / "report.json").read_text())
+    assert report["protocol"] == "lopo" and report["deployed_net"] == "windowed_latent_gvf"
+    for net in NETS:
+        h = report["nets"][net]["heldout"]
+        assert set(h["accuracy"]["per_participant"]) == {"11", "12", "13"}
+        assert {"mean", "sd", "per_participant"} <= set(h["balanced_accuracy"])
+    assert "adapted" in report["nets"]["windowed_latent_gvf"]
+    assert {"majority", "lda"} <= set(report["baselines"])
+    assert "friedman_p" in report["stats"]
+    assert {p["b"] for p in report["stats"]["pairs"]} == {"latent_gvf", "lda"}
+    assert len(list((out / "participants").glob("*.json"))) == 6  # 3 participants × 2 seeds
+    model = tmp_path / "m.safetensors"
+    assert main(["train", *common, *nets, "--participants", "11", "12", "--out", str(model)]) == 0
+    frozen = tmp_path / "frozen"
+    assert main(["eval", *common, *nets, "--participants", "13", "--protocol", "frozen",
+                 "--jobs", "1", "--init", str(model), "--out", str(frozen)]) == 0  # fmt: skip
+    assert json.loads((frozen / "report.json").read_text())["nets"]["windowed_latent_gvf"]["heldout"]
+    assert main(["eval", *common, "--participants", "13", "--protocol", "frozen", "--out", str(frozen)]) == 2
