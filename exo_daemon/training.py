@@ -14,7 +14,7 @@ Two stages, each the daemon's own code:
    then filled with a class-balanced sample of the training ticks (CLEAR: what the daemon replays while
    it personalizes), and the int8 net is built from it.
 
-Optionally (``FitOptions.augment``) each training recording is also seen as other virtual wearers:
+Optionally (``training.augment``) each training recording is also seen as other virtual wearers:
 copies whose inertial triplets are rotated by a small random rotation (sensor mounting), whose EMG and
 insole channels are scaled by a random gain (electrode placement, body weight) and whose goniometers are
 offset (calibration). The copies' windowed features are recomputed; their GVF predictions are the
@@ -32,6 +32,7 @@ import torch
 from numpy.typing import NDArray
 
 from exo_daemon.config import Config, MontageConfig
+from exo_daemon.config.schema import TrainingConfig
 from exo_daemon.features.window import window_features
 from exo_daemon.pipeline import Pipeline, PolicyUnit
 from exo_daemon.policy.nets import PolicyNet, build_net
@@ -39,24 +40,6 @@ from exo_daemon.policy.nets import PolicyNet, build_net
 FloatArray = NDArray[np.float64]
 Progress = Callable[[int], None]
 SD_FLOOR = 0.01
-
-
-@dataclass(frozen=True, slots=True)
-class FitOptions:
-    """The offline optimizer's settings (chosen on development participants: docs/results/)."""
-
-    epochs: int = 5
-    batch: int = 256
-    lr: float = 1e-3  # the one-cycle schedule peaks at 3 × lr
-    weight_decay: float = 1e-2
-    dropout: float = 0.3
-    noise: float = 0.5  # SD of Gaussian noise on the standardized signals input
-    label_smoothing: float = 0.1
-    class_balance: float = 0.0  # loss weight ∝ (1 / class frequency) ** class_balance
-    augment: int = 0  # virtual-wearer copies of each training recording
-    rotate_deg: float = 15.0  # SD of each inertial sensor's rotation, per copy
-    gain_sd: float = 0.2  # SD of log-gain of EMG and insole channels, per copy
-    offset_deg: float = 2.0  # SD of goniometer offsets, per copy
 
 
 @dataclass(slots=True)
@@ -112,7 +95,7 @@ def _fold_standardization(net: PolicyNet, n_signals: int, mu: FloatArray, sd: Fl
 
 def fit_net(
     unit: PolicyUnit, config: Config, signals: FloatArray, predictions: FloatArray,
-    labels: NDArray[np.int64], opts: FitOptions, seed: int,
+    labels: NDArray[np.int64], opts: TrainingConfig, seed: int,
 ) -> int:  # fmt: skip
     """Train ``unit.net`` offline on labelled ticks (in place); returns the number of optimizer steps."""
     net = unit.net
@@ -181,7 +164,7 @@ def _rotation(rng: np.random.Generator, sd_rad: float) -> FloatArray:
 
 
 def augment_states(
-    states: FloatArray, montage: MontageConfig, rng: np.random.Generator, opts: FitOptions
+    states: FloatArray, montage: MontageConfig, rng: np.random.Generator, opts: TrainingConfig
 ) -> FloatArray:
     """One virtual wearer: the normalized ``states`` of a recording, transformed as the module says."""
     lo = np.array([s.min for s in montage.signals])
@@ -198,7 +181,7 @@ def augment_states(
 
 
 def augmented(
-    config: Config, rec: SensedRecording, opts: FitOptions, rng: np.random.Generator
+    config: Config, rec: SensedRecording, opts: TrainingConfig, rng: np.random.Generator
 ) -> list[SensedRecording]:
     """``opts.augment`` virtual-wearer copies of a sensed recording (GVF predictions kept)."""
     out = []
@@ -235,7 +218,7 @@ def train(
     config: Config,
     recordings: Sequence[SensedRecording],
     pipeline: Pipeline,
-    opts: FitOptions = FitOptions(),
+    opts: TrainingConfig | None = None,
     seed: int = 0,
 ) -> dict[str, int]:
     """Stage 2 on ``pipeline`` (whose GVFs stage 1 trained): fit every net, fill replay, build int8.
@@ -243,6 +226,7 @@ def train(
     Returns each net's optimizer step count. The learner's update counter is set to it, so the
     decision stage treats the net as trained (``safety.min_learner_updates``).
     """
+    opts = opts or config.training
     steps: dict[str, int] = {}
     labelled = [r for r in recordings if (r.labels >= 0).any()]
     if not labelled:

@@ -57,7 +57,7 @@ def run_train(args: argparse.Namespace) -> int:
     from exo_daemon.model import save_model
     from exo_daemon.pipeline import Pipeline
     from exo_daemon.policy.nets import NET_KINDS
-    from exo_daemon.training import FitOptions, sense_recording, train
+    from exo_daemon.training import sense_recording, train
 
     try:
         data = args.data or (eval_cli.DEFAULT_HUGADB if args.dataset == "hugadb" else "")
@@ -84,7 +84,7 @@ def run_train(args: argparse.Namespace) -> int:
     total = sum(t.steps for t in ticks)
     with tqdm(total=total, desc="label-free stages", unit="tick", file=sys.stderr, disable=None) as bar:
         recs = [sense_recording(pipe, t, t.participant, t.steps, bar.update) for t in ticks]
-    opts = FitOptions()
+    opts = config.training
     try:
         steps = train(config, recs, pipe, opts, args.seed)
     except ValueError as err:

@@ -118,3 +118,16 @@ safety:                   # named fault checks (exo_daemon.decision.checks); any
   max_deadline_misses: 3  # DEADLINE_MISSES: this many missed deadlines in a row
   min_learner_updates: 500  # MODEL_UNTRAINED (and CHECKPOINT_RESTORE_FAILED) below this many updates
   min_model_version: 1    # MODEL_UNTRAINED while the deployed int8 net is older than this build
+training:                 # exo-daemon train's offline optimizer (docs/models.md); chosen on development participants
+  epochs: 5
+  batch: 256
+  lr: 0.001               # one-cycle schedule, peak 3x
+  weight_decay: 0.01      # AdamW
+  dropout: 0.3
+  noise: 0.5              # SD of Gaussian noise on the standardized input
+  label_smoothing: 0.1
+  class_balance: 0.0      # loss weight ~ (1 / class frequency) ** class_balance
+  augment: 2              # virtual-wearer copies of each recording
+  rotate_deg: 15.0        # inertial sensor mounting (SD per axis)
+  gain_sd: 0.2            # log-gain of EMG and insole channels
+  offset_deg: 2.0         # goniometer offsets

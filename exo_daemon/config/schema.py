@@ -283,6 +283,29 @@ class ZenohConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class TrainingConfig:
+    """``exo-daemon train``'s offline optimizer (docs/models.md); chosen on development participants.
+
+    AdamW with a one-cycle schedule peaking at 3 × ``lr``, dropout after every hidden layer, Gaussian
+    noise on the standardized input, label smoothing; ``augment`` virtual-wearer copies of each
+    recording (inertial triplets rotated, EMG/insole gains, goniometer offsets).
+    """
+
+    epochs: int = field(default=5, metadata={"range": (1, 10_000)})
+    batch: int = field(default=256, metadata={"range": (1, 1_000_000)})
+    lr: float = field(default=1e-3, metadata={"range": (0.0, 1.0), "open_lo": True})
+    weight_decay: float = field(default=1e-2, metadata={"range": (0.0, 10.0)})
+    dropout: float = field(default=0.3, metadata={"range": (0.0, 1.0), "open_hi": True})
+    noise: float = field(default=0.5, metadata={"range": (0.0, 100.0)})
+    label_smoothing: float = field(default=0.1, metadata={"range": (0.0, 1.0), "open_hi": True})
+    class_balance: float = field(default=0.0, metadata={"range": (0.0, 1.0)})
+    augment: int = field(default=2, metadata={"range": (0, 100)})
+    rotate_deg: float = field(default=15.0, metadata={"range": (0.0, 180.0)})
+    gain_sd: float = field(default=0.2, metadata={"range": (0.0, 5.0)})
+    offset_deg: float = field(default=2.0, metadata={"range": (0.0, 90.0)})
+
+
+@dataclass(frozen=True, slots=True)
 class DecisionConfig:
     """Terrain gate (issue 4): switch after ``switch_ticks`` confident ticks, then dwell; manual overrides."""
 
@@ -370,6 +393,7 @@ class Config:
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
     decision: DecisionConfig = field(default_factory=DecisionConfig)
+    training: TrainingConfig = field(default_factory=TrainingConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     def __post_init__(self) -> None:

@@ -5,7 +5,7 @@ Tasks (one participant × seed) run in worker processes like the prequential run
 accuracy and balanced accuracy as mean, sd and per participant (seeds averaged first), ``gate``
 figures, the baselines on the same ticks, and paired statistics across participants: Friedman across
 the nets, then Wilcoxon signed-rank with Holm correction and paired bootstrap 95 % intervals on the
-pre-declared pairs (the deployed net against every other net and against LDA), plus the paper's
+pre-declared pairs (the deployed net against every other net and both LDA rows), plus the paper's
 Kruskal-Wallis across its three nets, labelled "as the paper".
 """
 
@@ -26,7 +26,6 @@ from tqdm import tqdm
 
 from exo_daemon.config import Config, to_mapping
 from exo_daemon.config.loader import from_mapping
-from exo_daemon.training import FitOptions
 
 from . import protocols, sources, stats
 from .report import to_json
@@ -66,7 +65,7 @@ def run_heldout_task(task: HeldoutTask) -> str:
     ticks = _open(task, config, task.participant)
     if task.protocol == "lopo":
         fold = protocols.Fold(ticks, [_open(task, config, q) for q in task.others])
-        result = protocols.run_lopo(config, fold, task.nets, task.seed, FitOptions())
+        result = protocols.run_lopo(config, fold, task.nets, task.seed, config.training)
     elif task.protocol == "split":
         result = protocols.run_split(config, ticks, task.nets, task.seed)
     elif task.protocol == "frozen":
@@ -202,8 +201,9 @@ def build_heldout_report(
 def paired_stats(report: dict[str, Any], nets: Sequence[str], deployed: str) -> dict[str, Any]:
     """Friedman across the nets, pre-declared Wilcoxon/Holm pairs with bootstrap CIs, the paper's row."""
     groups = {n: list(report["nets"][n]["heldout"]["accuracy"]["per_participant"].values()) for n in nets}
-    if "lda" in report["baselines"]:
-        groups["lda"] = list(report["baselines"]["lda"]["accuracy"]["per_participant"].values())
+    for base in ("lda", "lda_net_windows"):
+        if base in report["baselines"]:
+            groups[base] = list(report["baselines"][base]["accuracy"]["per_participant"].values())
     pairs = [(deployed, other) for other in groups if other != deployed]
     n = len(next(iter(groups.values()), []))
     paper = {k: v for k, v in groups.items() if k in PAPER_NETS}

@@ -10,8 +10,9 @@ Every score here is on ticks whose labels the scored model never learned from:
   the same model, the deployed net runs it test-then-train (``adapted``).
 - ``frozen``: every participant decided by one given model, with no labels.
 
-Beside the nets, on the same ticks and the same training data: the majority class, and the field's
-standard (windowed time-domain features over 300 ms and shrinkage LDA, scikit-learn). Each net's int8
+Beside the nets, on the same ticks and the same training data: the majority class, the field's
+standard (windowed time-domain features over 300 ms and shrinkage LDA, scikit-learn), and the same LDA
+on the deployed net's own windows (``lda_net_windows``, a stronger linear reference). Each net's int8
 votes are scored raw and after the daemon's confidence gate (:func:`.gating.gate_modes`).
 """
 
@@ -26,11 +27,12 @@ import torch
 from numpy.typing import NDArray
 
 from exo_daemon.config import Config
+from exo_daemon.config.schema import TrainingConfig
 from exo_daemon.decision.decider import safe_mode_index
 from exo_daemon.features.window import window_features
 from exo_daemon.model import Model, apply_model
 from exo_daemon.pipeline import Pipeline, softmax
-from exo_daemon.training import FitOptions, SensedRecording, sense_recording, train
+from exo_daemon.training import SensedRecording, sense_recording, train
 
 from . import metrics
 from .gating import gate_modes
@@ -96,15 +98,22 @@ def lda_votes(
     train_states: Sequence[NDArray[np.float64]],
     train_labels: Sequence[IntArray],
     test_states: NDArray[np.float64],
+    windows: Sequence[int] = (LDA_WINDOW,),
 ) -> IntArray:
-    """The field's standard: causal 300 ms windowed features, shrinkage LDA (``solver="lsqr"``)."""
+    """The field's standard: causal windowed features (300 ms), shrinkage LDA (``solver="lsqr"``).
+
+    ``windows`` other than the standard's one gives LDA the deployed net's own inputs (a stronger row).
+    """
     from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
 
-    x = np.concatenate([window_features(s, LDA_WINDOW) for s in train_states])
+    def feats(s: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.concatenate([window_features(s, w) for w in windows], axis=1)
+
+    x = np.concatenate([feats(s) for s in train_states])
     y = np.concatenate(list(train_labels))
     keep = y >= 0
     lda = LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto").fit(x[keep], y[keep])
-    return np.asarray(lda.predict(window_features(test_states, LDA_WINDOW)), dtype=np.int64)
+    return np.asarray(lda.predict(feats(test_states)), dtype=np.int64)
 
 
 def majority_votes(train_labels: Sequence[IntArray], n: int) -> IntArray:
@@ -171,7 +180,7 @@ class Fold:
 
 
 def run_lopo(
-    config: Config, fold: Fold, nets: Sequence[str], seed: int, opts: FitOptions, adapted: bool = True
+    config: Config, fold: Fold, nets: Sequence[str], seed: int, opts: TrainingConfig, adapted: bool = True
 ) -> dict[str, Any]:
     """One lopo fold: train on ``fold.train``, score ``fold.test`` held out (and adapted)."""
     pipe = Pipeline(config, nets=tuple(nets))
@@ -200,6 +209,9 @@ def run_lopo(
     out["baselines"] = {
         "majority": scores(majority_votes(train_labels, y.size), y, k),
         "lda": scores(lda_votes(train_states, train_labels, test.states), y, k),
+        "lda_net_windows": scores(
+            lda_votes(train_states, train_labels, test.states, config.policy.windows), y, k
+        ),
     }
     return out
 
@@ -235,6 +247,9 @@ def run_split(config: Config, ticks: TickSource, nets: Sequence[str], seed: int)
     out["baselines"] = {
         "majority": scores(majority_votes([train_lab], labels.size), labels, k, test_mask),
         "lda": scores(lda_votes([rec], [train_lab], rec), labels, k, test_mask),
+        "lda_net_windows": scores(
+            lda_votes([rec], [train_lab], rec, config.policy.windows), labels, k, test_mask
+        ),
     }
     out["learn_ticks"] = int(learn.sum())
     return out

@@ -11,8 +11,8 @@ import yaml
 
 from exo_daemon.cli import main
 from exo_daemon.config import config_from_dict, to_mapping
+from exo_daemon.config.schema import TrainingConfig
 from exo_daemon.evaluation import protocols, sources
-from exo_daemon.training import FitOptions
 
 SMALL = {"skc": {"prototypes": 300, "active": [30, 10]}, "learner": {"requantize_every": 50}}
 NETS = ("latent_gvf", "windowed_latent_gvf")
@@ -42,7 +42,7 @@ def test_lopo_fold_scores_the_held_out_participant_only() -> None:
     config = config_from_dict(SMALL)
     ticks = {p: sources.synthetic_ticks(p, config, max_steps=400) for p in ("11", "12", "13")}
     fold = protocols.Fold(ticks["13"], [ticks["11"], ticks["12"]])
-    out = protocols.run_lopo(config, fold, NETS, seed=0, opts=FitOptions(epochs=2))
+    out = protocols.run_lopo(config, fold, NETS, seed=0, opts=TrainingConfig(epochs=2))
     assert out["participant"] == "13" and out["n_steps"] == 400
     assert "adapted" in out["nets"]["windowed_latent_gvf"] and "adapted" not in out["nets"]["latent_gvf"]
     for net in NETS:
@@ -52,7 +52,7 @@ def test_lopo_fold_scores_the_held_out_participant_only() -> None:
             assert len(e[part]["per_terrain"]) == len(config.terrains)
         assert set(e["gate"]) >= {"accuracy", "transition_latency_s_median", "false_switches_per_min"}
         assert e["int8_agreement"] > 0.8
-    assert set(out["baselines"]) == {"majority", "lda"}
+    assert set(out["baselines"]) == {"majority", "lda", "lda_net_windows"}
     majority = np.bincount(np.r_[ticks["11"].labels, ticks["12"].labels]).argmax()
     assert out["baselines"]["majority"]["accuracy"] == pytest.approx(np.mean(ticks["13"].labels == majority))
 
@@ -76,7 +76,7 @@ def test_eval_cli_lopo_and_train_then_frozen(tmp_path: Path) -> None:
     assert "adapted" in report["nets"]["windowed_latent_gvf"]
     assert {"majority", "lda"} <= set(report["baselines"])
     assert "friedman_p" in report["stats"]
-    assert {p["b"] for p in report["stats"]["pairs"]} == {"latent_gvf", "lda"}
+    assert {p["b"] for p in report["stats"]["pairs"]} == {"latent_gvf", "lda", "lda_net_windows"}
     assert len(list((out / "participants").glob("*.json"))) == 6  # 3 participants × 2 seeds
     model = tmp_path / "m.safetensors"
     assert main(["train", *common, *nets, "--participants", "11", "12", "--out", str(model)]) == 0

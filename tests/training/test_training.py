@@ -8,9 +8,10 @@ import numpy as np
 import torch
 
 from exo_daemon.config import packaged_config
+from exo_daemon.config.schema import TrainingConfig
 from exo_daemon.pipeline import Pipeline
 from exo_daemon.policy.nets import build_net
-from exo_daemon.training import FitOptions, SensedRecording, _fold_standardization, fill_replay, train
+from exo_daemon.training import SensedRecording, _fold_standardization, fill_replay, train
 
 
 def small_config(net: str = "windowed_latent_gvf"):  # type: ignore[no-untyped-def]
@@ -52,7 +53,7 @@ def test_trained_net_decides_a_recording_it_never_saw() -> None:
     pipe = Pipeline(c)
     rng = np.random.default_rng(1)
     recs = [_recording(rng, pipe, 1500, s) for s in (0.0, 0.05, -0.05)]
-    steps = train(c, recs, pipe, FitOptions(epochs=30), seed=0)  # 18 minibatches an epoch
+    steps = train(c, recs, pipe, TrainingConfig(epochs=30), seed=0)  # 18 minibatches an epoch
     unit = pipe.policies[pipe.deployed]
     assert steps[pipe.deployed] == unit.learner.updates > 0
     test = _recording(rng, pipe, 1000, 0.02)
@@ -81,7 +82,7 @@ def test_augmented_wearers_rotate_inertial_triplets_and_scale_emg() -> None:
     rng = np.random.default_rng(3)
     states = rng.uniform(0.4, 0.6, size=(50, 20))  # well inside the ±2 g range: no clipping
     aug = augment_states(
-        states, c.montage, np.random.default_rng(4), FitOptions(rotate_deg=20.0, gain_sd=0.3)
+        states, c.montage, np.random.default_rng(4), TrainingConfig(rotate_deg=20.0, gain_sd=0.3)
     )
     lo = np.array([s.min for s in c.montage.signals])
     span = np.array([s.max - s.min for s in c.montage.signals])
