@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import signal
@@ -63,11 +64,16 @@ def wait_for_bus(
     return not stop.is_set()
 
 
-def run_service(config_path: str) -> int:
-    """Run until SIGTERM/SIGINT. Exit codes: 0 clean stop, 2 bad config, 3 Zenoh could not start."""
+def run_service(config_path: str, init: str | None = None) -> int:
+    """Run until SIGTERM/SIGINT. Exit codes: 0 clean stop, 2 bad config, 3 Zenoh could not start.
+
+    ``init`` (``--init``) overrides ``policy.init``: the model to start from without a checkpoint.
+    """
     config = _load(config_path)
     if config is None:
         return 2
+    if init is not None:
+        config = dataclasses.replace(config, policy=dataclasses.replace(config.policy, init=init))
     single_threaded_math()
     limit_malloc_arenas()
     stop = threading.Event()

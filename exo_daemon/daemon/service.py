@@ -27,6 +27,7 @@ from exo_daemon.decision.checks import LoopFacts
 from exo_daemon.decision.decider import Decider, Decision
 from exo_daemon.pipeline import Pipeline, TickResult
 from exo_daemon.sample_set import SampleSet
+from exo_daemon.zenoh_link import protocol as P
 from exo_daemon.zenoh_link.publisher import ZenohOutputs
 
 from .checkpoint import CheckpointError, CheckpointStore
@@ -217,10 +218,29 @@ class Daemon:
     def _start_without_checkpoint(self, reason: str) -> str:
         """The one place the daemon starts with no usable checkpoint (``reason`` says why; logged).
 
-        The model starts fresh (the pipeline as built from the config).
+        The model starts from ``policy.init`` (a model made by ``exo-daemon train``; docs/models.md) when
+        one is configured and usable, else fresh (the pipeline as built from the config), saying why.
         """
-        self.restore_status = "fresh_start"
+        from exo_daemon.model import ModelError, apply_model, load_model
+
         level = logging.ERROR if self.restore_failed else logging.INFO
+        init = self.config.policy.init
+        if init:
+            try:
+                model = load_model(init)
+                apply_model(self.pipeline, model, real_sensors=self.config.can.interface != "virtual")
+            except ModelError as err:
+                self.pipeline = Pipeline(self.config)  # a partial load leaves nothing behind
+                log.error("policy.init refused, starting untrained: %s", err)
+            else:
+                self.restore_status = "initial_model"
+                log.log(level, "no usable checkpoint (%s); starting from the model %s (trained on %s %s)",
+                        reason, model.path, model.trained_on, model.header.get("participants"))  # fmt: skip
+                return self.restore_status
+        else:
+            log.warning("policy.init is empty: the policy starts untrained and decides nothing until it "
+                        "has learned from the user's selections (docs/models.md)")  # fmt: skip
+        self.restore_status = "fresh_start"
         log.log(level, "no usable checkpoint, starting fresh: %s", reason)
         return self.restore_status
 
@@ -366,6 +386,11 @@ class Daemon:
         d = self.last_decision
         c = self.counters
         return {
+            "schema": P.STATUS_SCHEMA,  # docs/protocol.md: exo.status.v1
+            "tick": c.ticks,
+            "t_ns": self.wall_ns(),
+            "terrain": None if d is None else d.terrain,
+            "safe_mode": bool(d is not None and d.safe),
             "ticks": c.ticks,
             "timing": self.loop.stats.summary(),
             "mode": None

@@ -63,7 +63,13 @@ def test_eval_cli_writes_a_consistent_report(small_config_file: Path, tmp_path: 
     data = json.loads((out / "report.json").read_text())
     assert data["dataset"] == "synthetic" and data["participants"] == ["01", "02"]
     assert data["terrains"] == list(config_from_dict(SMALL).terrains)
-    assert set(data["nets"]) == {"control", "input_gvf", "latent_gvf", "multiscale_gvf", "windowed_latent_gvf"}
+    assert set(data["nets"]) == {
+        "control",
+        "input_gvf",
+        "latent_gvf",
+        "multiscale_gvf",
+        "windowed_latent_gvf",
+    }
     assert data["meta"]["variant_gvf_gammas"] == [0.94, 0.8, 0.5, 0.98]  # the packaged overlay
     for net in data["nets"].values():
         for key in ("prequential_accuracy", "final_accuracy"):
