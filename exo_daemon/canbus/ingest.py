@@ -260,11 +260,12 @@ class CanIngest:
 
     def problem(self) -> str:
         """Why the bus cannot deliver frames now (cannot open, failed, link down), else ``""``."""
+        link = self.link_problem()  # the cause, when a receive error is only its ENETDOWN
         if self.bus is None:
-            return self.open_error or "not open"
-        if self.rx.error is not None:
-            return f"receive failed: {self.rx.error}"
-        return self.link_problem()
+            return self.open_error or link or "not open"
+        if link:
+            return link
+        return f"receive failed: {self.rx.error}" if self.rx.error is not None else ""
 
     def try_open(self) -> str:
         """Reopen the bus if it is closed and the retry interval passed; returns :meth:`problem`."""
