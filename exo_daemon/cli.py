@@ -131,8 +131,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--warmup-seconds",
         type=float,
-        default=0.0,
-        help="simulated seconds of the same participant learned in lockstep before the live run (default 0)",
+        default=180.0,
+        help="simulated seconds of the same participant learned in lockstep before the live run, on top of "
+        "the model (the user having worn the exo before; default 180, 0: the model alone)",
     )
     p.add_argument(
         "--init",

@@ -193,6 +193,7 @@ def warm_up(rig: SimRig, seconds: float, participant: int) -> dict[str, Any]:
     from exo_daemon.evaluation.sources import synthetic_ticks
 
     pipe = rig.daemon.pipeline
+    before = pipe.policies[pipe.deployed].learner.updates  # the model's own count
     n = round(seconds * rig.config.loop.rate_hz)
     ticks = synthetic_ticks(f"{participant:02d}", rig.config, max_steps=n) if n > 0 else None
     hits = total = 0
@@ -214,7 +215,8 @@ def warm_up(rig: SimRig, seconds: float, participant: int) -> dict[str, Any]:
         "seconds": seconds,
         "ticks": 0 if ticks is None else ticks.steps,
         "prequential_accuracy": _ratio(hits, total),
-        "learner_updates": unit.learner.updates,
+        "learner_updates": unit.learner.updates - before,  # during the warm-up
+        "learner_updates_before": before,
     }
 
 
@@ -222,7 +224,7 @@ def run_demo(
     seconds: float = 60.0,
     json_path: str | None = None,
     participant: int = 0,
-    warmup_s: float = 0.0,
+    warmup_s: float = 180.0,
     listen: str | None = None,
     init: str = DEMO_MODEL,
 ) -> dict[str, Any]:
@@ -233,6 +235,7 @@ def run_demo(
     config = dataclasses.replace(base, policy=dataclasses.replace(base.policy, init=init))
     rig = SimRig(seconds, participant, labels_until_s=train_until, listen=listen, config=config)
     print(watch_commands(rig.endpoint, rig.config.zenoh.prefix), flush=True)
+    rig.daemon.restore()  # the shipped model first, so the warm-up personalizes it
     warm = warm_up(rig, warmup_s, participant)
     terrains = rig.config.terrains
     subscriber = _ModeSubscriber(rig.endpoint, rig.config.zenoh.prefix, len(terrains))

@@ -163,6 +163,7 @@ class Daemon:
         self.writer = CheckpointWriter(store) if store is not None else None
         self.counters = Counters()
         self.restore_status = "fresh_start"
+        self.restored = False  # restore() ran (start() runs it unless a caller did)
         self.restore_reasons: list[str] = []
         self.restore_failed = False
         self.last_decision: Decision | None = None
@@ -186,6 +187,7 @@ class Daemon:
         :meth:`_start_without_checkpoint` decides what the model starts from. Never raises: a bad file
         on disk must not turn into a crash loop under ``Restart=on-failure``.
         """
+        self.restored = True
         if self.store is None:
             return self._start_without_checkpoint("no checkpoint store configured")
         reasons: list[str] = []
@@ -250,7 +252,8 @@ class Daemon:
         READY=1 means the model is loaded and the bus open (docs/deployment.md). Returns False, without
         READY, when ``before_ready`` gives up (a stop was requested while waiting).
         """
-        self.restore()
+        if not self.restored:  # a caller may have restored first (the demo warms up the restored model)
+            self.restore()
         if before_ready is not None and not before_ready():
             return False
         self._last_ckpt_t = self.clock.now()

@@ -21,13 +21,13 @@ def test_demo_runs_the_loop_and_a_subscriber_receives_every_mode(
     assert cli.main(["demo", "--seconds", "9", "--warmup-seconds", "30", "--json", str(out)]) == 0
     s = json.loads(out.read_text(encoding="utf-8"))
     assert set(s) >= DEMO_KEYS
-    w = s["warmup"]  # 30 simulated seconds learned in lockstep before the live run
-    assert (
-        w["ticks"] == 990
-        and 990 - 32 <= w["learner_updates"] <= 990
-        and 0.0 <= w["prequential_accuracy"] <= 1.0
-    )
-    assert s["learner_updates"] > w["learner_updates"] + 100  # and it kept learning live
+    assert s["restore"] == "initial_model" and s["init"] == "packaged:paper_synthetic"
+    w = s["warmup"]  # 30 simulated seconds learned in lockstep before the live run, on top of the model
+    assert w["learner_updates_before"] > 1000  # the shipped model's optimizer steps
+    assert w["ticks"] == 990 and 990 - 32 <= w["learner_updates"] <= 990
+    assert 0.0 <= w["prequential_accuracy"] <= 1.0
+    assert s["learner_updates"] > w["learner_updates_before"] + w["learner_updates"] + 100  # and live
+    assert 0.0 <= s["policy_accuracy_withheld"] <= 1.0
     assert 250 <= s["ticks"] <= 320  # 9 s at 33 Hz
     # a sample published every tick; the subscriber may connect a tick late, never lose one after
     assert s["ticks"] - 3 <= s["mode_samples_received"] <= s["ticks"]
