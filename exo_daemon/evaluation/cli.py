@@ -61,6 +61,12 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--init", metavar="MODEL", help="frozen: the model to decide with (packaged:NAME or a path)"
     )
     p.add_argument(
+        "--lopo-pool",
+        nargs="+",
+        metavar="ID",
+        help="lopo: the participants each fold trains from, the held-out one left out (default: --participants)",
+    )
+    p.add_argument(
         "--rebuild",
         action="store_true",
         help="no streaming: re-render the report and figures in --out from its participants/*.json",
@@ -145,8 +151,47 @@ def rebuild(out: Path) -> int:
     return 0
 
 
+def rebuild_heldout(out: Path) -> int:
+    """Re-render a held-out run's report from ``out/participants/*.json`` (runs of several invocations,
+    e.g. participants added later, merge here; ``meta.rebuilt_from`` lists the files)."""
+    import json
+
+    from .heldout import build_heldout_report, render_heldout_markdown
+    from .report import to_json
+
+    files = sorted((out / "participants").glob("*.json"))
+    try:
+        results = [json.loads(f.read_text(encoding="utf-8")) for f in files]
+        old = (
+            json.loads((out / "report.json").read_text(encoding="utf-8"))
+            if (out / "report.json").exists()
+            else {}
+        )
+        protocol = {str(r["protocol"]) for r in results}
+        nets = list(results[0]["nets"]) if results else []
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        print(f"exo-daemon eval --rebuild: cannot read {out}: {err}", file=sys.stderr)
+        return 2
+    if not results or len(protocol) != 1:
+        print(f"exo-daemon eval --rebuild: need participant files of one protocol in {out}", file=sys.stderr)
+        return 2
+    meta = dict(old.get("meta", {}))
+    meta["rebuilt_from"] = [f.name for f in files]
+    meta["report_commit"] = _git_commit()
+    deployed = old.get("deployed_net", "windowed_latent_gvf" if "windowed_latent_gvf" in nets else nets[0])
+    report = build_heldout_report(
+        protocol.pop(), results, old.get("dataset", ""), old.get("terrains", []), nets, deployed, meta
+    )
+    (out / "report.json").write_text(to_json(report), encoding="utf-8")
+    (out / "report.md").write_text(render_heldout_markdown(report), encoding="utf-8")
+    print(f"rebuilt {out / 'report.json'} and report.md from {len(files)} participant files")
+    return 0
+
+
 def run_eval(args: argparse.Namespace) -> int:
     """Run the evaluation the arguments describe; print where the report went."""
+    if args.rebuild and args.protocol != "prequential":
+        return rebuild_heldout(Path(args.out))
     if args.rebuild:
         return rebuild(Path(args.out))
     try:
@@ -249,7 +294,7 @@ def _run_heldout(
     out = Path(args.out)
     tasks = make_heldout_tasks(
         args.protocol, config, args.dataset, data, pids, nets, args.seeds, out, args.max_steps,
-        args.montage or "full", args.scenario, args.init or "",
+        args.montage or "full", args.scenario, args.init or "", args.lopo_pool,
     )  # fmt: skip
     started, commit = time.monotonic(), _git_commit()
     results, failures = run_heldout(tasks, min(args.jobs, len(tasks)))

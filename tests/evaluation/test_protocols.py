@@ -78,6 +78,13 @@ def test_eval_cli_lopo_and_train_then_frozen(tmp_path: Path) -> None:
     assert "friedman_p" in report["stats"]
     assert {p["b"] for p in report["stats"]["pairs"]} == {"latent_gvf", "lda", "lda_net_windows"}
     assert len(list((out / "participants").glob("*.json"))) == 6  # 3 participants × 2 seeds
+    (out / "participants" / "13_seed1.json").unlink()  # a rebuild re-renders from the files left
+    assert main(["eval", "--dataset", "synthetic", "--protocol", "lopo", "--rebuild", "--out", str(out)]) == 0
+    again = json.loads((out / "report.json").read_text())
+    assert again["meta"]["rebuilt_from"] and len(again["meta"]["rebuilt_from"]) == 5
+    assert again["nets"]["latent_gvf"]["heldout"]["accuracy"]["per_participant"]["11"] == pytest.approx(
+        report["nets"]["latent_gvf"]["heldout"]["accuracy"]["per_participant"]["11"]
+    )
     model = tmp_path / "m.safetensors"
     assert main(["train", *common, *nets, "--participants", "11", "12", "--out", str(model)]) == 0
     frozen = tmp_path / "frozen"
