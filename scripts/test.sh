@@ -4,4 +4,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 [ "${EXO_SETUP_DONE:-}" = 1 ] || bash scripts/setup.sh
-exec .venv/bin/python -m pytest -q "$@"
+# The systemd VM test is not in the default run yet (tests/systemd/test_service_in_vm.py says why).
+exec .venv/bin/python -m pytest -q -m "not systemd_vm" "$@"

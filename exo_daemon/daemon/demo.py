@@ -42,7 +42,7 @@ from .service import Daemon
 log = logging.getLogger(__name__)
 
 
-DEMO_SEGMENT_S = 4.0
+DEMO_SEGMENT_S = 10.0
 DEMO_MODEL = "packaged:paper_synthetic"
 
 
