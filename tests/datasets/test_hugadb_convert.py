@@ -133,7 +133,7 @@ def test_cli_acc_emg(small_root: Path, tmp_path: Path, capsys: pytest.CaptureFix
 
 def test_cli_errors_are_reported_not_raised(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert cv.main(["hugadb", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
-    assert "does not exist" in capsys.readouterr().err
+    assert "no such folder" in capsys.readouterr().err
     assert cv.main(["hugadb", str(tmp_path), "--out", str(tmp_path / "o"), "--format", "mf4"]) == 2
     assert "log format" in capsys.readouterr().err
 
