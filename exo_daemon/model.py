@@ -61,15 +61,22 @@ def montage_header(config: Config) -> list[dict[str, Any]]:
     return list(to_mapping(config.montage)["signals"])
 
 
+def start_arrays(arrays: dict[str, NDArray[np.generic]]) -> dict[str, NDArray[np.generic]]:
+    """A pipeline's state arrays as a model starts a new stream from them: no GVF trace, no pending
+    transition, the normalizer's hold at mid-range, counters at zero (learned weights kept)."""
+    out = dict(arrays)
+    for key in list(out):
+        if key.startswith("gvf/") and key.rsplit("/", 1)[-1] in ("e", "v", "v_old"):
+            out[key] = np.zeros_like(out[key])
+    out["gvf/x"] = np.zeros(0, dtype=np.int64)
+    out["state/last"] = np.full_like(out["state/last"], 0.5)
+    out["pipeline/counters"] = np.zeros(2, dtype=np.int64)
+    return out
+
+
 def save_model(path: str | Path, pipeline: Any, info: dict[str, Any]) -> Path:
     """Write ``pipeline``'s learned state and ``info`` (trained_on, participants, ...) to ``path``."""
-    arrays = pipeline.state_arrays()
-    for key in list(arrays):  # a model starts a new stream: no trace, no pending transition
-        if key.startswith("gvf/") and key.rsplit("/", 1)[-1] in ("e", "v", "v_old"):
-            arrays[key] = np.zeros_like(arrays[key])
-    arrays["gvf/x"] = np.zeros(0, dtype=np.int64)
-    arrays["state/last"] = np.full_like(arrays["state/last"], 0.5)
-    arrays["pipeline/counters"] = np.zeros(2, dtype=np.int64)
+    arrays = start_arrays(pipeline.state_arrays())
     config: Config = pipeline.config
     header = {
         "format": FORMAT,

@@ -30,7 +30,7 @@ from exo_daemon.config import Config
 from exo_daemon.config.schema import TrainingConfig
 from exo_daemon.decision.decider import safe_mode_index
 from exo_daemon.features.window import window_features
-from exo_daemon.model import Model, apply_model
+from exo_daemon.model import Model, apply_model, start_arrays
 from exo_daemon.pipeline import Pipeline, softmax
 from exo_daemon.training import SensedRecording, sense_recording, train
 
@@ -199,7 +199,7 @@ def run_lopo(
     out["nets"] = {n: net_entry(probs[n], y, config, fp32=fp32[n]) for n in nets}
     if adapted:  # the deployed net only: a test-then-train pass per net would triple the run time
         again = Pipeline(config, nets=(pipe.deployed,))
-        again.load_state_arrays(_as_model(trained))
+        again.load_state_arrays(start_arrays(trained))
         live = prequential_probs(again, fold.test)[pipe.deployed]
         entry = out["nets"][pipe.deployed]
         entry["adapted"] = scores(live.argmax(axis=1).astype(np.int64), y, k)
@@ -213,17 +213,6 @@ def run_lopo(
             lda_votes(train_states, train_labels, test.states, config.policy.windows), y, k
         ),
     }
-    return out
-
-
-def _as_model(arrays: dict[str, NDArray[np.generic]]) -> dict[str, NDArray[np.generic]]:
-    """A pipeline's arrays as a model starts from them (:func:`exo_daemon.model.save_model`'s clearing)."""
-    out = dict(arrays)
-    for key in list(out):
-        if key.startswith("gvf/") and key.rsplit("/", 1)[-1] in ("e", "v", "v_old"):
-            out[key] = np.zeros_like(out[key])
-    out["gvf/x"] = np.zeros(0, dtype=np.int64)
-    out["pipeline/counters"] = np.zeros(2, dtype=np.int64)
     return out
 
 
