@@ -1,6 +1,6 @@
 """``exo-daemon train``: a population-trained model from labelled recordings (docs/models.md).
 
-    exo-daemon train --dataset synthetic|hugadb|logs --data DIR --out MODEL [--montage full|acc_emg]
+    exo-daemon train --dataset synthetic|hugadb|logs|csv --data DIR --out MODEL [--montage full|acc_emg]
                      [--config PATH] [--participants 01 02 ...] [--nets NET,...] [--seed N]
 
 Streams every participant's recording through the label-free stages (the GVFs learn across them, in

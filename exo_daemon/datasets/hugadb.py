@@ -7,8 +7,8 @@ montage's physical units at the daemon's rate (33 Hz, paper §Methods), ready fo
 
 - rows with a value outside its sensor's encoding (int16 / uint8), a malformed line or an unknown
   activity code are glitches: dropped and counted;
-- each file is resampled on its own with an anti-aliasing polyphase FIR (``scipy.signal.resample_poly``,
-  Kaiser window), never across file boundaries; labels take the nearest raw sample;
+- each file is resampled on its own with an anti-aliasing polyphase FIR (:mod:`.resample`, the one
+  every reader uses, docs/datasets.md), never across file boundaries; labels take the nearest raw sample;
 - gyroscope channels the dataset's own ``corrupted_gyro_files.txt`` names are NaN ("no valid value",
   as in :class:`exo_daemon.sample_set.SampleSet`) and listed in ``Recording.masked``.
 """
@@ -18,13 +18,14 @@ from __future__ import annotations
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass
-from fractions import Fraction
 from pathlib import Path
 from types import MappingProxyType
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
+
+from .resample import resample_file, resample_ratio
 
 Montage = Literal["full", "acc_emg"]
 MONTAGES: tuple[str, ...] = ("full", "acc_emg")
@@ -266,22 +267,7 @@ def _physical(data: NDArray[np.int64], names: tuple[str, ...]) -> NDArray[np.flo
 def _ratio(rate_hz: float) -> tuple[int, int]:
     if not (np.isfinite(rate_hz) and 0.0 < rate_hz <= 1000.0):
         raise HugadbError(f"rate_hz must be in (0, 1000]; got {rate_hz!r}")
-    r = Fraction(rate_hz / RAW_RATE_HZ).limit_denominator(1000)
-    return r.numerator, r.denominator
-
-
-def resample_file(
-    x: NDArray[np.float64], acts: NDArray[np.int64], up: int, down: int
-) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """Anti-aliased polyphase resampling of one file by ``up/down``; labels from the nearest raw row."""
-    n = x.shape[0]
-    if n == 0:
-        return np.empty((0, x.shape[1])), np.empty(0, dtype=np.int64)
-    from scipy.signal import resample_poly  # here, not at import: firmware-sim's CLI starts without scipy
-
-    y = np.asarray(resample_poly(x, up, down, axis=0, padtype="line"), dtype=np.float64)
-    nearest = np.minimum(np.rint(np.arange(y.shape[0]) * down / up).astype(np.int64), n - 1)
-    return y, acts[nearest]
+    return resample_ratio(rate_hz, RAW_RATE_HZ)
 
 
 def load_participant(

@@ -1,6 +1,6 @@
 """``exo-daemon eval``: evaluate the policy nets on recorded or simulated participants (issue 5).
 
-    exo-daemon eval --dataset synthetic|hugadb|logs --data DIR --out DIR [--montage full|acc_emg]
+    exo-daemon eval --dataset synthetic|hugadb|logs|csv --data DIR --out DIR [--montage full|acc_emg]
                     [--participants 01 02 ...] [--nets control,input_gvf,latent_gvf,multiscale_gvf]
                     [--variant-config FILE] [--seeds N] [--jobs N]
 
@@ -78,6 +78,10 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
 def _config(args: argparse.Namespace) -> Config:
     if args.config:
         return load_config(args.config)
+    if args.dataset == "csv":  # the folder's own montage.yaml (docs/datasets.md)
+        from exo_daemon.datasets.csv_recordings import load_montage
+
+        return load_montage(args.data or "")
     if args.dataset == "hugadb" or (args.dataset == "logs" and args.montage):
         return packaged_config(f"hugadb_{args.montage or 'full'}")
     return packaged_config("default")

@@ -1,4 +1,5 @@
-"""Where participants' recordings come from: ``synthetic`` (firmware_sim), ``hugadb``, ``logs`` (CAN).
+"""Where participants' recordings come from: ``synthetic`` (firmware_sim), ``hugadb``, ``logs`` (CAN),
+``csv`` (researchers' own recordings, docs/datasets.md).
 
 A :class:`TickSource` yields one ``(SampleSet, label)`` per 33 Hz tick in recording order, the way ingest
 hands ticks to the daemon's loop; the evaluation runs them in lockstep on a virtual clock.
@@ -18,7 +19,7 @@ from numpy.typing import NDArray
 from exo_daemon.config import Config
 from exo_daemon.sample_set import SampleSet
 
-DATASETS = ("synthetic", "hugadb", "logs")
+DATASETS = ("synthetic", "hugadb", "logs", "csv")
 SYNTHETIC_PARTICIPANTS = tuple(f"{i:02d}" for i in range(1, 11))  # the paper's ten
 DEFAULT_SCENARIO = "paper"  # ~15k ticks, all 7 terrains with transitions (firmware_sim/scenarios)
 LOG_SUFFIXES = (".blf", ".asc", ".csv", ".log")
@@ -113,6 +114,15 @@ def hugadb_ticks(
     return ArrayTicks(pid, values, labels, rec.rate_hz)
 
 
+def csv_ticks(root: str | Path, pid: str, config: Config, max_steps: int | None = None) -> ArrayTicks:
+    """A participant of a csv dataset folder (docs/datasets.md), its sessions resampled to the loop rate."""
+    from exo_daemon.datasets import csv_recordings
+
+    values, labels = csv_recordings.load_participant(root, pid, config)
+    values, labels = _cut(values, labels, max_steps)
+    return ArrayTicks(pid, values, labels, config.loop.rate_hz)
+
+
 _ID_RE = re.compile(r"(?<!\d)(\d{2})(?!\d)")
 
 
@@ -141,6 +151,10 @@ def list_participants(dataset: str, data: str | Path) -> list[str]:
         return hugadb.list_participants(data)
     if dataset == "logs":
         return list(log_files(data))
+    if dataset == "csv":
+        from exo_daemon.datasets import csv_recordings
+
+        return csv_recordings.list_participants(data)
     raise SourceError(f"unknown dataset {dataset!r}; allowed: {', '.join(DATASETS)}")
 
 
@@ -165,6 +179,8 @@ def open_participant(
         if pid not in files:
             raise SourceError(f"no CAN log for participant {pid!r} in {data}")
         return log_ticks(files[pid], pid, config, max_steps)
+    if dataset == "csv":
+        return csv_ticks(data, pid, config, max_steps)
     raise SourceError(f"unknown dataset {dataset!r}; allowed: {', '.join(DATASETS)}")
 
 
