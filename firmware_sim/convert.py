@@ -1,5 +1,8 @@
 """``firmware-sim convert hugadb IN_DIR --out OUT_DIR [--montage full|acc_emg]`` (issue 3 item 5).
 
+``--format csv-dataset`` writes a csv dataset folder instead (:mod:`firmware_sim.convert_csv`,
+docs/datasets.md).
+
 Turns each HuGaDB participant's ``various`` recordings (read, cleaned and resampled to 33 Hz by
 :mod:`exo_daemon.datasets.hugadb`) into one python-can log, framed exactly as the sensor nodes would
 send it under the packaged HuGaDB DBC (:mod:`exo_daemon.canbus.frames` encodes: rolling counter,
@@ -129,7 +132,7 @@ def convert_hugadb(
     """One log per participant in ``out_dir`` (``hugadb_<id>_<montage>.<fmt>``) plus ``summary.json``."""
     fmt = fmt.lstrip(".").lower()
     if fmt not in LOG_FORMATS:
-        raise HugadbError(f"unknown log format {fmt!r}; allowed: {', '.join(LOG_FORMATS)}")
+        raise HugadbError(f"unknown log format {fmt!r}; allowed: {', '.join(LOG_FORMATS)} (or csv-dataset)")
     config = hugadb_config(montage)
     if config.terrains != hugadb.TERRAINS:
         raise HugadbError(f"config terrains {config.terrains} differ from the reader's {hugadb.TERRAINS}")
@@ -180,7 +183,14 @@ def describe(c: ConvertedParticipant) -> str:
 
 def run_convert(args: argparse.Namespace) -> int:
     """CLI entry of ``convert hugadb``: convert, print one line per participant; errors → exit code 2."""
+    from .convert_csv import FORMAT, convert_hugadb_csv
+    from .convert_csv import describe as describe_csv
+
     try:
+        if args.format == FORMAT:  # a csv dataset folder (docs/datasets.md), not a CAN log
+            for d in convert_hugadb_csv(args.in_dir, args.out, args.montage, args.participants):
+                print(describe_csv(d), flush=True)
+            return 0
         for c in convert_hugadb(args.in_dir, args.out, args.montage, args.format, args.participants):
             print(describe(c), flush=True)
     except (HugadbError, OSError) as err:
@@ -197,7 +207,12 @@ def add_convert_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("in_dir", help="folder with HuGaDB_v1_various_<id>_<n>.txt (+ corrupted_gyro_files.txt)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--montage", choices=hugadb.MONTAGES, default="full")
-    p.add_argument("--format", default="blf", help="log format: blf (default), asc or csv")
+    p.add_argument(
+        "--format",
+        default="blf",
+        help="CAN log format: blf (default), asc or csv (python-can's); or csv-dataset: montage.yaml and "
+        "<participant>_<session>.csv files for exo-daemon eval --dataset csv (docs/datasets.md)",
+    )
     p.add_argument("--participants", nargs="+", default=None, help="two-digit ids (default: all found)")
     p.set_defaults(func=run_convert)
     return convert
