@@ -32,7 +32,7 @@ from .resample import resample_file, resample_ratio
 MONTAGE_FILE = "montage.yaml"
 UNIFORM_TOLERANCE = 0.01  # a step of t further than 1 % from the mean step: interpolated onto a grid first
 FORMAT_DOC = "docs/datasets.md"
-_NAME_RE = re.compile(r"^(?P<pid>.+)_(?P<session>[^_]+)\.csv$")
+_NAME_RE = re.compile(r"^(?P<pid>.+)_(?P<session>[^_]+)\.csv$", re.IGNORECASE)
 
 
 class CsvFormatError(SourceError):
