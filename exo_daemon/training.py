@@ -3,9 +3,12 @@
 Two stages, each the daemon's own code:
 
 1. **Label-free stages, streamed.** Every recording runs tick by tick, in order, through
-   :meth:`Pipeline.sense` and the GVFs' TOTD step (Algorithm 2), one recording after another, so the
-   GVF weights at the end are those a daemon would hold after walking them all, and every tick's
-   predictions V' are the ones the daemon would have fed its policy.
+   :meth:`Pipeline.sense` and the GVFs' TOTD step (Algorithm 2), each from the same starting state: the
+   fresh GVFs (zero weights) and SKC prototypes of the config (:func:`sense_participant`). Every tick's
+   predictions V' are the ones a daemon started on that wearer would have fed its policy. The GVFs are
+   the wearer's own and need no labels: a model carries the trained policy and the fresh GVFs, and a
+   daemon started from it learns them online on its wearer, as the recordings' did. So each recording's
+   label-free stages are computed once and serve every net, seed and fold (docs/models.md).
 2. **Policy nets, offline.** Each net is trained on all labelled ticks at once: shuffled minibatches,
    AdamW with a one-cycle learning-rate schedule, dropout, Gaussian input noise and label smoothing
    (regularizers against overfitting the training participants). Its ``signals`` input is standardized
@@ -83,6 +86,25 @@ def sense_recording(
     return SensedRecording(participant, states, preds, windowed, labels)
 
 
+def sense_participant(
+    config: Config, ticks: Iterable[tuple[object, int | None]], participant: str, steps: int,
+    progress: Progress | None = None,
+) -> SensedRecording:  # fmt: skip
+    """One recording's label-free stages from the fresh starting state (a new pipeline, GVFs learning).
+
+    The windowed features are always included (every net kind can then train on the result).
+    """
+    rec = sense_recording(Pipeline(config), ticks, participant, steps, progress)
+    if rec.windowed.shape[1] == 0:
+        rec.windowed = windowed_features(config, rec.states)
+    return rec
+
+
+def windowed_features(config: Config, states: FloatArray) -> FloatArray:
+    """The policy's windowed features of a whole recording (``policy.windows``, batch form)."""
+    return np.concatenate([window_features(states, w) for w in config.policy.windows], axis=1)
+
+
 def _fold_standardization(net: PolicyNet, n_signals: int, mu: FloatArray, sd: FloatArray) -> None:
     """Make ``net(x)`` equal the trained ``net((x − μ) / σ)`` on its first ``n_signals`` inputs."""
     first = net.encoder[0]
@@ -91,6 +113,28 @@ def _fold_standardization(net: PolicyNet, n_signals: int, mu: FloatArray, sd: Fl
         w = first.weight[:, :n_signals] / torch.from_numpy(sd.astype(np.float32))
         first.bias.sub_(w @ torch.from_numpy(mu.astype(np.float32)))
         first.weight[:, :n_signals] = w
+
+
+def _epochs(
+    net: PolicyNet, optim: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.LRScheduler,
+    x: torch.Tensor, p: torch.Tensor, y: torch.Tensor, weight: torch.Tensor | None,
+    opts: TrainingConfig, gen: torch.Generator,
+) -> int:  # fmt: skip
+    """The minibatch loop of :func:`fit_net`; returns the number of optimizer steps."""
+    steps = 0
+    for _ in range(opts.epochs):
+        for idx in torch.randperm(len(y), generator=gen).split(opts.batch):
+            xb = x[idx] + opts.noise * torch.randn(len(idx), x.shape[1], generator=gen)
+            logits = net(xb, p[idx], dropout=opts.dropout)
+            loss = torch.nn.functional.cross_entropy(
+                logits, y[idx], weight=weight, label_smoothing=opts.label_smoothing
+            )
+            optim.zero_grad()
+            loss.backward()
+            optim.step()
+            sched.step()
+            steps += 1
+    return steps
 
 
 def fit_net(
@@ -119,19 +163,9 @@ def fit_net(
     sched = torch.optim.lr_scheduler.OneCycleLR(
         optim, max_lr=3 * opts.lr, total_steps=opts.epochs * per_epoch
     )
-    steps = 0
-    for _ in range(opts.epochs):
-        for idx in torch.randperm(len(y), generator=gen).split(opts.batch):
-            xb = x[idx] + opts.noise * torch.randn(len(idx), x.shape[1], generator=gen)
-            logits = fresh(xb, p[idx], dropout=opts.dropout)
-            loss = torch.nn.functional.cross_entropy(
-                logits, y[idx], weight=weight, label_smoothing=opts.label_smoothing
-            )
-            optim.zero_grad()
-            loss.backward()
-            optim.step()
-            sched.step()
-            steps += 1
+    with torch.random.fork_rng(devices=[]):  # dropout draws from torch's global generator: seed it here
+        torch.manual_seed(seed)
+        steps = _epochs(fresh, optim, sched, x, p, y, weight, opts, gen)
     _fold_standardization(fresh, net.n_signals, mu, sd)
     with torch.no_grad():  # copy into the learner's flat parameter views, in place
         for dst, src in zip(net.parameters(), fresh.parameters(), strict=True):
@@ -187,11 +221,7 @@ def augmented(
     out = []
     for _ in range(opts.augment):
         states = augment_states(rec.states, config.montage, rng, opts)
-        windowed = (
-            np.concatenate([window_features(states, w) for w in config.policy.windows], axis=1)
-            if rec.windowed.shape[1]
-            else rec.windowed
-        )
+        windowed = windowed_features(config, states) if rec.windowed.shape[1] else rec.windowed
         out.append(SensedRecording(rec.participant, states, rec.predictions, windowed, rec.labels))
     return out
 
@@ -221,7 +251,7 @@ def train(
     opts: TrainingConfig | None = None,
     seed: int = 0,
 ) -> dict[str, int]:
-    """Stage 2 on ``pipeline`` (whose GVFs stage 1 trained): fit every net, fill replay, build int8.
+    """Stage 2 on ``pipeline``'s policies: fit every net, fill replay, build int8 (its GVFs stay as they are).
 
     Returns each net's optimizer step count. The learner's update counter is set to it, so the
     decision stage treats the net as trained (``safety.min_learner_updates``).

@@ -3,10 +3,10 @@
     exo-daemon train --dataset synthetic|hugadb|logs|csv --data DIR --out MODEL [--montage full|acc_emg]
                      [--config PATH] [--participants 01 02 ...] [--nets NET,...] [--seed N]
 
-Streams every participant's recording through the label-free stages (the GVFs learn across them, in
-order), trains the policy nets offline on all labelled ticks, fills their replay buffers with a
-class-balanced sample, builds the int8 nets and writes one safetensors model file. Exit status: 0
-written, 2 bad arguments or unreadable data.
+Streams every participant's recording through the label-free stages (each from the fresh GVFs, in
+parallel: --jobs local processes or a Dask --scheduler), trains the policy nets offline on all labelled
+ticks, fills their replay buffers with a class-balanced sample, builds the int8 nets and writes one
+safetensors model file. Exit status: 0 written, 2 bad arguments or unreadable data.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from exo_daemon.config import ConfigError
+from exo_daemon.config import ConfigError, to_mapping
 
 MODEL_SUFFIX = ".safetensors"
 
@@ -42,48 +42,59 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--nets", help="comma-separated nets to train (default: the config's policy.net)")
     p.add_argument("--scenario", default=sources.DEFAULT_SCENARIO, help="firmware_sim scenario (synthetic)")
     p.add_argument("--max-steps", type=int, metavar="N", help="at most N ticks per participant")
-    p.add_argument("--seed", type=int, default=0, help="offset of every random seed (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="offset of the policy's random seeds (default 0)")
+    p.add_argument(
+        "--jobs", type=int, default=2, help="worker processes for the label-free stages (default 2)"
+    )
+    p.add_argument("--scheduler", metavar="ADDRESS", help="a Dask distributed scheduler instead of --jobs")
     p.set_defaults(func=run_train)
     return p
 
 
 def run_train(args: argparse.Namespace) -> int:
     """Train and write the model the arguments describe."""
-    from tqdm import tqdm
-
     from exo_daemon.evaluation import cli as eval_cli
     from exo_daemon.evaluation import sources
+    from exo_daemon.evaluation.executor import run_tasks
+    from exo_daemon.evaluation.heldout import HeldoutTask, sense_task
     from exo_daemon.evaluation.runner import with_seed
     from exo_daemon.model import save_model
     from exo_daemon.pipeline import Pipeline
     from exo_daemon.policy.nets import NET_KINDS
-    from exo_daemon.training import sense_recording, train
+    from exo_daemon.training import train
 
     try:
         data = args.data or (eval_cli.DEFAULT_HUGADB if args.dataset == "hugadb" else "")
         if args.dataset != "synthetic" and not data:
             raise sources.SourceError(f"--dataset {args.dataset} needs --data DIR")
-        config = with_seed(eval_cli._config(args), args.seed)
+        if args.jobs < 1:
+            raise sources.SourceError("--jobs must be >= 1")
+        config = eval_cli._config(args)
         nets = [n.strip() for n in (args.nets or config.policy.net).split(",") if n.strip()]
         bad = [n for n in nets if n not in NET_KINDS]
         if bad:
             raise sources.SourceError(f"--nets: unknown {bad}; allowed: {', '.join(NET_KINDS)}")
         config = dataclasses.replace(config, policy=dataclasses.replace(config.policy, net=nets[0]))  # type: ignore[arg-type]
         pids = eval_cli._participants(args, data)
-        ticks = [
-            sources.open_participant(
-                args.dataset, data, p, config, args.max_steps, args.montage or "full", args.scenario
-            )
-            for p in pids
-        ]
     except (sources.SourceError, ConfigError) as err:
         print(f"exo-daemon train: {err}", file=sys.stderr)
         return 2
     started = time.monotonic()
+    mapping = to_mapping(config)
+    tasks = [
+        HeldoutTask("sense", mapping, args.dataset, data, p, (), 0, (), "", args.max_steps,
+                    args.montage or "full", args.scenario)
+        for p in pids
+    ]  # fmt: skip
+    done, failed = run_tasks(sense_task, tasks, None, args.jobs, args.scheduler, desc="label-free stages")
+    if failed:
+        for i, why in sorted(failed.items()):
+            print(f"exo-daemon train: participant {pids[i]}: {why}", file=sys.stderr)
+        return 2
+    recs = [done[i] for i in range(len(tasks))]
+    total = sum(r.labels.size for r in recs)
+    config = with_seed(config, args.seed, prototypes=False)
     pipe = Pipeline(config, nets=tuple(nets))
-    total = sum(t.steps for t in ticks)
-    with tqdm(total=total, desc="label-free stages", unit="tick", file=sys.stderr, disable=None) as bar:
-        recs = [sense_recording(pipe, t, t.participant, t.steps, bar.update) for t in ticks]
     opts = config.training
     try:
         steps = train(config, recs, pipe, opts, args.seed)

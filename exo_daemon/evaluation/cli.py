@@ -44,6 +44,12 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--nets", default=",".join(ALL_NETS), help="comma-separated nets (default: all five)")
     p.add_argument("--seeds", type=int, default=1, help="repetitions with different seeds (default 1)")
     p.add_argument("--jobs", type=int, default=2, help="parallel worker processes (default 2)")
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="send the tasks to this Dask distributed scheduler (tcp://host:port) instead of local "
+        "worker processes (--jobs)",
+    )
     p.add_argument("--config", metavar="PATH", help="a config file instead of the dataset's packaged one")
     p.add_argument(
         "--variant-config", metavar="PATH", help="overlay for the multiscale_gvf net (default: packaged)"
@@ -234,7 +240,7 @@ def run_eval(args: argparse.Namespace) -> int:
         var_config,
     )
     started, commit = time.monotonic(), _git_commit()  # the code as it streams, not as it ends
-    results, failures = run_all(tasks, min(args.jobs, len(tasks)))
+    results, failures = run_all(tasks, min(args.jobs, len(tasks)), args.scheduler)
     for key, why in failures.items():
         print(f"exo-daemon eval: participant {key} failed: {why}", file=sys.stderr)
     if not results:
@@ -301,7 +307,7 @@ def _run_heldout(
         args.montage or "full", args.scenario, args.init or "", args.lopo_pool,
     )  # fmt: skip
     started, commit = time.monotonic(), _git_commit()
-    results, failures = run_heldout(tasks, min(args.jobs, len(tasks)))
+    results, failures = run_heldout(tasks, min(args.jobs, len(tasks)), args.scheduler)
     for key, why in failures.items():
         print(f"exo-daemon eval: participant {key} failed: {why}", file=sys.stderr)
     if not results:
@@ -310,7 +316,8 @@ def _run_heldout(
     meta = {
         "config_digest": digest(config), "montage": config.montage.name, "data": data or None,
         "scenario": args.scenario if args.dataset == "synthetic" else None, "init": args.init,
-        "failures": failures, "jobs": min(args.jobs, len(tasks)), "code_commit": commit,
+        "failures": failures, "jobs": min(args.jobs, len(tasks)), "scheduler": args.scheduler,
+        "code_commit": commit,
         "wall_s": round(time.monotonic() - started, 1),
     }  # fmt: skip
     report = build_heldout_report(args.protocol, results, args.dataset, config.terrains, nets, deployed, meta)

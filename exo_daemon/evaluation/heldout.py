@@ -1,37 +1,43 @@
 """Run the held-out protocols (:mod:`.protocols`) over participants × seeds and build their report.
 
-Tasks (one participant × seed) run in worker processes like the prequential runner's; each writes
-``participants/<id>_seed<k>.json``. The report holds, per net, ``heldout`` (and ``adapted`` for lopo)
-accuracy and balanced accuracy as mean, sd and per participant (seeds averaged first), ``gate``
-figures, the baselines on the same ticks, and paired statistics across participants: Friedman across
-the nets, then Wilcoxon signed-rank with Holm correction and paired bootstrap 95 % intervals on the
-pre-declared pairs (the deployed net against every other net and both LDA rows), plus the paper's
-Kruskal-Wallis across its three nets, labelled "as the paper".
+Two stages of independent tasks, run by :func:`.executor.run_tasks` (local worker processes, or a Dask
+scheduler with ``--scheduler``):
+
+1. the label-free stages of every participant's recording, once, from the fresh starting state
+   (:func:`exo_daemon.training.sense_participant`; lopo and frozen);
+2. one task per participant × seed, deciding from those arrays (split streams its recording itself: its
+   policy learns as it goes). The seed repeats the policy's training (net initialization, shuffling,
+   replay), not the label-free stages. The baselines do not depend on it and run in the seed-0 task.
+
+Each task writes ``participants/<id>_seed<k>.json``. The report holds, per net, ``heldout`` (and
+``adapted`` for lopo) accuracy and balanced accuracy as mean, sd and per participant (seeds averaged
+first), ``gate`` figures, the baselines on the same ticks, and paired statistics across participants:
+Friedman across the nets, then Wilcoxon signed-rank with Holm correction and paired bootstrap 95 %
+intervals on the pre-declared pairs (the deployed net against every other net and both LDA rows), plus
+the paper's Kruskal-Wallis across its three nets, labelled "as the paper".
 """
 
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
-import sys
-from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
-from tqdm import tqdm
 
 from exo_daemon.config import Config, to_mapping
 from exo_daemon.config.loader import from_mapping
+from exo_daemon.training import SensedRecording, sense_participant
 
 from . import protocols, sources, stats
+from .executor import run_tasks
 from .report import to_json
 from .runner import with_seed
 
 PAPER_NETS = ("control", "input_gvf", "latent_gvf")
+Sensed = Mapping[str, SensedRecording]
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,26 +58,43 @@ class HeldoutTask:
     scenario: str = sources.DEFAULT_SCENARIO
     init: str = ""  # frozen: the model
 
+    def source(self, config: Config, pid: str) -> sources.TickSource:
+        return sources.open_participant(
+            self.dataset, self.data, pid, config, self.max_steps, self.montage, self.scenario
+        )
 
-def _open(task: HeldoutTask, config: Config, pid: str) -> sources.TickSource:
-    return sources.open_participant(
-        task.dataset, task.data, pid, config, task.max_steps, task.montage, task.scenario
-    )
+    def sensed_participants(self) -> tuple[str, ...]:
+        """The participants whose label-free stages this task reads (stage 1)."""
+        if self.protocol == "lopo":
+            return (self.participant, *self.others)
+        return (self.participant,) if self.protocol == "frozen" else ()
 
 
-def run_heldout_task(task: HeldoutTask) -> str:
-    """Run one task; returns its result as JSON text (also written to ``participants/``)."""
-    config = with_seed(from_mapping(Config, task.config), task.seed)
-    ticks = _open(task, config, task.participant)
+def sense_task(task: HeldoutTask, _shared: Any = None) -> SensedRecording:
+    """Stage 1: the label-free stages of ``task.participant`` (seed 0's config: the prototypes)."""
+    config = from_mapping(Config, task.config)
+    ticks = task.source(config, task.participant)
+    return sense_participant(config, ticks, ticks.participant, ticks.steps)
+
+
+def run_heldout_task(task: HeldoutTask, sensed: Sensed | None = None) -> str:
+    """Stage 2: one task; its result as JSON text (also written to ``participants/``)."""
+    config = with_seed(from_mapping(Config, task.config), task.seed, prototypes=False)
+    got = dict(sensed or {})
+    missing = [p for p in task.sensed_participants() if p not in got]
+    if missing:
+        raise RuntimeError(f"the label-free stages of {missing} are missing (their stage-1 task failed)")
     if task.protocol == "lopo":
-        fold = protocols.Fold(ticks, [_open(task, config, q) for q in task.others])
-        result = protocols.run_lopo(config, fold, task.nets, task.seed, config.training)
+        result = protocols.run_lopo(
+            config, got[task.participant], [got[q] for q in task.others], task.nets, task.seed,
+            config.training, adapted=task.source(config, task.participant), baselines=task.seed == 0,
+        )  # fmt: skip
     elif task.protocol == "split":
-        result = protocols.run_split(config, ticks, task.nets, task.seed)
+        result = protocols.run_split(config, task.source(config, task.participant), task.nets, task.seed)
     elif task.protocol == "frozen":
         from exo_daemon.model import load_model
 
-        result = protocols.run_frozen(config, load_model(task.init), ticks, task.nets)
+        result = protocols.run_frozen(config, load_model(task.init), got[task.participant], task.nets)
     else:
         raise ValueError(f"unknown held-out protocol {task.protocol!r}")
     text = to_json(result)
@@ -81,36 +104,25 @@ def run_heldout_task(task: HeldoutTask) -> str:
     return text
 
 
-def _init_worker() -> None:
-    torch.set_num_threads(1)
-
-
-def run_heldout(tasks: Sequence[HeldoutTask], jobs: int) -> tuple[list[dict[str, Any]], dict[str, str]]:
-    """Run the tasks (in-process when ``jobs == 1``); results in task order, failures by id."""
-    texts: dict[int, str] = {}
+def run_heldout(
+    tasks: Sequence[HeldoutTask], jobs: int, scheduler: str | None = None
+) -> tuple[list[dict[str, Any]], dict[str, str]]:
+    """Both stages; results in task order, failures by ``<participant>_seed<k>`` (or ``sense_<id>``)."""
     failures: dict[str, str] = {}
-    bar = tqdm(total=len(tasks), desc="participants", unit="run", file=sys.stderr, disable=None)
-    if jobs <= 1:
-        for i, t in enumerate(tasks):
-            try:
-                texts[i] = run_heldout_task(t)
-            except Exception as err:  # one participant's failure is reported, the rest go on
-                failures[f"{t.participant}_seed{t.seed}"] = f"{type(err).__name__}: {err}"
-            bar.update(1)
-    else:
-        ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker) as pool:
-            futures = {pool.submit(run_heldout_task, t): i for i, t in enumerate(tasks)}
-            for fut in as_completed(futures):
-                i = futures[fut]
-                try:
-                    texts[i] = fut.result()
-                except Exception as err:
-                    t = tasks[i]
-                    failures[f"{t.participant}_seed{t.seed}"] = f"{type(err).__name__}: {err}"
-                bar.update(1)
-    bar.close()
-    return [json.loads(texts[i]) for i in sorted(texts)], failures
+    first = {p: t for t in tasks for p in t.sensed_participants()}
+    stage1 = [
+        HeldoutTask("sense", first[p].config, first[p].dataset, first[p].data, p, (), 0, (), first[p].out,
+                    first[p].max_steps, first[p].montage, first[p].scenario)
+        for p in sorted(first)
+    ]  # fmt: skip
+    sensed: dict[str, SensedRecording] = {}
+    if stage1:
+        done, failed = run_tasks(sense_task, stage1, None, jobs, scheduler, desc="label-free stages")
+        sensed = {stage1[i].participant: rec for i, rec in done.items()}
+        failures.update({f"sense_{stage1[i].participant}": why for i, why in failed.items()})
+    done, failed = run_tasks(run_heldout_task, tasks, sensed or None, jobs, scheduler, desc="participants")
+    failures.update({f"{tasks[i].participant}_seed{tasks[i].seed}": why for i, why in failed.items()})
+    return [json.loads(done[i]) for i in sorted(done)], failures
 
 
 def make_heldout_tasks(
@@ -126,8 +138,8 @@ def make_heldout_tasks(
     return [
         HeldoutTask(protocol, mapping, dataset, str(data), p, tuple(q for q in pool if q != p), s,
                     tuple(nets), str(out), max_steps, montage, scenario, init)
-        for p in participants
         for s in range(seeds if protocol != "frozen" else 1)
+        for p in participants
     ]
     # fmt: on
 

@@ -6,9 +6,13 @@ Every score here is on ticks whose labels the scored model never learned from:
   segments (a terrain with one segment: its first 2/3); on every other tick it decides with no label and
   does not learn. Scored on those ticks. The GVFs learn on every tick (they need no labels).
 - ``lopo``: per participant, :mod:`exo_daemon.training` trains on all the others; the model then decides
-  the participant's whole recording with no labels (``heldout``; GVFs learning), and, started again from
-  the same model, the deployed net runs it test-then-train (``adapted``).
+  the participant's whole recording with no labels (``heldout``), and, started again from the same
+  model, the deployed net runs it test-then-train (``adapted``).
 - ``frozen``: every participant decided by one given model, with no labels.
+
+A model's GVFs start fresh on every wearer and learn without labels (:mod:`exo_daemon.training`), so
+the label-free stages of each recording (:class:`SensedRecording`) are computed once, from that
+starting state, and every fold, net and seed decides from the same arrays.
 
 Beside the nets, on the same ticks and the same training data: the majority class, the field's
 standard (windowed time-domain features over 300 ms and shrinkage LDA, scikit-learn), and the same LDA
@@ -19,7 +23,6 @@ votes are scored raw and after the daemon's confidence gate (:func:`.gating.gate
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -32,7 +35,7 @@ from exo_daemon.decision.decider import safe_mode_index
 from exo_daemon.features.window import window_features
 from exo_daemon.model import Model, apply_model, start_arrays
 from exo_daemon.pipeline import Pipeline, softmax
-from exo_daemon.training import SensedRecording, sense_recording, train
+from exo_daemon.training import SensedRecording, train
 
 from . import metrics
 from .gating import gate_modes
@@ -112,6 +115,8 @@ def lda_votes(
     x = np.concatenate([feats(s) for s in train_states])
     y = np.concatenate(list(train_labels))
     keep = y >= 0
+    if np.unique(y[keep]).size < 2:  # one class learned: LDA is undefined, it can only say that class
+        return majority_votes([y], len(test_states))
     lda = LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto").fit(x[keep], y[keep])
     return np.asarray(lda.predict(feats(test_states)), dtype=np.int64)
 
@@ -171,48 +176,47 @@ def net_entry(
     return entry
 
 
-@dataclass(frozen=True, slots=True)
-class Fold:
-    """One held-out participant and the recordings the model learns from."""
-
-    test: TickSource
-    train: Sequence[TickSource]
-
-
 def run_lopo(
-    config: Config, fold: Fold, nets: Sequence[str], seed: int, opts: TrainingConfig, adapted: bool = True
+    config: Config,
+    test: SensedRecording,
+    train_recs: Sequence[SensedRecording],
+    nets: Sequence[str],
+    seed: int,
+    opts: TrainingConfig,
+    adapted: TickSource | None = None,
+    baselines: bool = True,
 ) -> dict[str, Any]:
-    """One lopo fold: train on ``fold.train``, score ``fold.test`` held out (and adapted)."""
+    """One lopo fold: train on ``train_recs``, decide ``test`` held out; ``adapted``: the test recording's
+    ticks, run test-then-train by the deployed net from the trained model. ``baselines``: also the
+    majority and LDA rows (they do not depend on ``seed``)."""
     pipe = Pipeline(config, nets=tuple(nets))
-    train_recs = [sense_recording(pipe, t, t.participant, t.steps) for t in fold.train]
     train(config, train_recs, pipe, opts, seed)
-    trained = pipe.state_arrays()
-    test = sense_recording(pipe, fold.test, fold.test.participant, fold.test.steps)
     y, k = test.labels, len(config.terrains)
     probs, fp32 = frozen_decisions(pipe, test)
     out: dict[str, Any] = {
-        "participant": fold.test.participant,
+        "participant": test.participant,
         "seed": seed,
         "protocol": "lopo",
         "n_steps": int(y.size),
     }
     out["nets"] = {n: net_entry(probs[n], y, config, fp32=fp32[n]) for n in nets}
-    if adapted:  # the deployed net only: a test-then-train pass per net would triple the run time
+    if adapted is not None:  # the deployed net only: a test-then-train pass per net would triple the time
         again = Pipeline(config, nets=(pipe.deployed,))
-        again.load_state_arrays(start_arrays(trained))
-        live = prequential_probs(again, fold.test)[pipe.deployed]
+        again.load_state_arrays(start_arrays(pipe.state_arrays()))
+        live = prequential_probs(again, adapted)[pipe.deployed]
         entry = out["nets"][pipe.deployed]
         entry["adapted"] = scores(live.argmax(axis=1).astype(np.int64), y, k)
         entry["adapted_gate"] = gate_scores(live, y, config)
-    train_states = [r.states for r in train_recs]
-    train_labels = [r.labels for r in train_recs]
-    out["baselines"] = {
-        "majority": scores(majority_votes(train_labels, y.size), y, k),
-        "lda": scores(lda_votes(train_states, train_labels, test.states), y, k),
-        "lda_net_windows": scores(
-            lda_votes(train_states, train_labels, test.states, config.policy.windows), y, k
-        ),
-    }
+    if baselines:
+        train_states = [r.states for r in train_recs]
+        train_labels = [r.labels for r in train_recs]
+        out["baselines"] = {
+            "majority": scores(majority_votes(train_labels, y.size), y, k),
+            "lda": scores(lda_votes(train_states, train_labels, test.states), y, k),
+            "lda_net_windows": scores(
+                lda_votes(train_states, train_labels, test.states, config.policy.windows), y, k
+            ),
+        }
     return out
 
 
@@ -252,14 +256,13 @@ def _states(config: Config, ticks: TickSource) -> NDArray[np.float64]:
     return np.array([norm(s.values) for s, _ in ticks])
 
 
-def run_frozen(config: Config, model: Model, ticks: TickSource, nets: Sequence[str]) -> dict[str, Any]:
-    """One participant decided by ``model`` with no labels (GVFs learning)."""
+def run_frozen(config: Config, model: Model, rec: SensedRecording, nets: Sequence[str]) -> dict[str, Any]:
+    """One participant's sensed recording decided by ``model`` with no labels."""
     pipe = Pipeline(config, nets=tuple(nets))
     apply_model(pipe, model)
-    rec = sense_recording(pipe, ticks, ticks.participant, ticks.steps)
     probs, fp32 = frozen_decisions(pipe, rec)
     out: dict[str, Any] = {
-        "participant": ticks.participant,
+        "participant": rec.participant,
         "seed": 0,
         "protocol": "frozen",
         "n_steps": int(rec.labels.size),

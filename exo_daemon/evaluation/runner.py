@@ -1,10 +1,10 @@
-"""Stream participants through the daemon's own :class:`~exo_daemon.pipeline.Pipeline` (issue 5 §1).
+"""Stream participants through the daemon's own :class:`~exo_daemon.pipeline.Pipeline` (paper §Methods).
 
 Each participant's recording is streamed once, in order, tick by tick, exactly as the daemon runs it:
 the nets listed train side by side on the same GVF predictions; every tick is decided by each int8 net
 before that tick's label is learned (test-then-train). At the end, each final int8 net decides every
-tick of the recording again (end-of-training accuracy, paper §Results). Participants (× seeds) run in
-parallel worker processes (``spawn``; one torch thread each), each with its own tqdm bar; a worker
+tick of the recording again (end-of-training accuracy, paper §Results). Participants (× seeds) are
+independent tasks for :func:`.executor.run_tasks` (local worker processes or a Dask scheduler); a task
 returns its scores as JSON text and writes ``participants/<id>_seed<k>.json``.
 
 Nets of :data:`.variant.VARIANT_NETS` run in a second pipeline under the variant config (their own GVF
@@ -15,10 +15,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import multiprocessing as mp
 import sys
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,19 +30,25 @@ from exo_daemon.config.loader import from_mapping
 from exo_daemon.pipeline import Pipeline
 
 from . import sources
+from .executor import run_tasks
 from .scoring import ParticipantResult, StreamRecord, score_stream
 from .variant import VARIANT_NETS
 
 Progress = Callable[[int], None]
 
 
-def with_seed(config: Config, seed: int) -> Config:
-    """The config with every random seed (prototypes, net init, replay) offset by ``seed``."""
+def with_seed(config: Config, seed: int, prototypes: bool = True) -> Config:
+    """The config with every random seed (prototypes, net init, replay) offset by ``seed``.
+
+    ``prototypes=False`` keeps the SKC prototypes (the label-free stages) and offsets only the policy's
+    seeds: the held-out protocols' seeds repeat the policy's training on the same sensed recordings.
+    """
     if seed == 0:
         return config
+    skc = dataclasses.replace(config.skc, seed=config.skc.seed + seed) if prototypes else config.skc
     return dataclasses.replace(
         config,
-        skc=dataclasses.replace(config.skc, seed=config.skc.seed + seed),
+        skc=skc,
         policy=dataclasses.replace(config.policy, seed=config.policy.seed + seed),
         learner=dataclasses.replace(config.learner, seed=config.learner.seed + seed),
     )
@@ -137,16 +141,7 @@ class Task:
     variant: dict[str, Any] | None = None  # the variant config's YAML mapping (VARIANT_NETS only)
 
 
-_BAR_SLOT = 0  # this worker's tqdm row (1..jobs; row 0 is the overall bar)
-
-
-def _init_worker(slots: Any) -> None:
-    global _BAR_SLOT
-    _BAR_SLOT = int(slots.get())
-    torch.set_num_threads(1)
-
-
-def run_task(task: Task) -> str:
+def run_task(task: Task, _shared: Any = None) -> str:
     """Stream, score and save one participant × seed; returns the result as JSON text."""
     from .report import to_json
 
@@ -158,7 +153,6 @@ def run_task(task: Task) -> str:
     with tqdm(
         total=ticks.steps,
         desc=f"{task.participant} s{task.seed}",
-        position=_BAR_SLOT,
         leave=False,
         unit="tick",
         file=sys.stderr,
@@ -172,45 +166,21 @@ def run_task(task: Task) -> str:
     return text
 
 
-def run_all(tasks: Sequence[Task], jobs: int = 1) -> tuple[list[ParticipantResult], dict[str, str]]:
-    """Run the tasks (in-process when ``jobs == 1``); returns results in task order and failures by id.
+def run_all(
+    tasks: Sequence[Task], jobs: int = 1, scheduler: str | None = None
+) -> tuple[list[ParticipantResult], dict[str, str]]:
+    """Run the tasks (:func:`.executor.run_tasks`); returns results in task order and failures by id.
 
     A participant that fails (unreadable file, bad data) is reported by name and does not stop the rest.
     """
-    texts: dict[int, str] = {}
-    failures: dict[str, str] = {}
-    overall = tqdm(
-        total=len(tasks), desc="participants", position=0, unit="run", file=sys.stderr, disable=None
-    )
-    if jobs <= 1:
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        try:
-            for i, task in enumerate(tasks):
-                try:
-                    texts[i] = run_task(task)
-                except Exception as err:  # reported per participant, like a worker's failure
-                    failures[f"{task.participant}_seed{task.seed}"] = f"{type(err).__name__}: {err}"
-                overall.update(1)
-        finally:
-            torch.set_num_threads(threads)
-    else:
-        ctx = mp.get_context("spawn")
-        slots = ctx.Queue()
-        for k in range(jobs):
-            slots.put(k + 1)
-        with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker, initargs=(slots,)) as pool:
-            futures = {pool.submit(run_task, t): i for i, t in enumerate(tasks)}
-            for fut in as_completed(futures):
-                i = futures[fut]
-                try:
-                    texts[i] = fut.result()
-                except Exception as err:  # a worker's failure is that participant's, not the run's
-                    t = tasks[i]
-                    failures[f"{t.participant}_seed{t.seed}"] = f"{type(err).__name__}: {err}"
-                overall.update(1)
-    overall.close()
-    results = [ParticipantResult.from_dict(json.loads(texts[i])) for i in sorted(texts)]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # in-process runs too: one torch thread per task, as in a worker
+    try:
+        done, failed = run_tasks(run_task, tasks, None, jobs, scheduler, desc="participants")
+    finally:
+        torch.set_num_threads(threads)
+    failures = {f"{tasks[i].participant}_seed{tasks[i].seed}": why for i, why in failed.items()}
+    results = [ParticipantResult.from_dict(json.loads(done[i])) for i in sorted(done)]
     return results, failures
 
 

@@ -49,6 +49,8 @@ class WindowFeatures:
         self.window = window
         self.size = len(STATS) * n_signals
         self._ring = np.zeros((window, n_signals))
+        # _steps[k] = |s_k − s_{k−1}|, held in the slot of s_k: wl is their sum without the oldest's
+        self._steps = np.zeros((window, n_signals))
         self._next = 0
         self._filled = False
 
@@ -61,15 +63,19 @@ class WindowFeatures:
         """Add this tick's state; the features of the window ending with it (a new array)."""
         if not self._filled:
             self._ring[:] = state
+            self._steps[:] = 0.0
             self._filled = True
-        self._ring[self._next] = state
-        self._next = (self._next + 1) % self.window
-        ordered = np.roll(self._ring, -self._next, axis=0)  # oldest first
+        newest = self._next
+        previous = (newest - 1) % self.window
+        np.abs(state - self._ring[previous], out=self._steps[newest])
+        self._ring[newest] = state
+        self._next = (newest + 1) % self.window  # now the oldest state's slot
+        ring, n = self._ring, self.n_signals
         out = np.empty(self.size)
-        n = self.n_signals
-        out[:n] = ordered.mean(axis=0)
-        out[n : 2 * n] = ordered.std(axis=0)
-        out[2 * n : 3 * n] = ordered.min(axis=0)
-        out[3 * n : 4 * n] = ordered.max(axis=0)
-        out[4 * n :] = np.abs(np.diff(ordered, axis=0)).sum(axis=0)
+        mean = ring.mean(axis=0)
+        out[:n] = mean
+        out[n : 2 * n] = np.sqrt(np.square(ring - mean).mean(axis=0))
+        out[2 * n : 3 * n] = ring.min(axis=0)
+        out[3 * n : 4 * n] = ring.max(axis=0)
+        out[4 * n :] = self._steps.sum(axis=0) - self._steps[self._next]
         return out

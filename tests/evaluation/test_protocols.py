@@ -13,6 +13,7 @@ from exo_daemon.cli import main
 from exo_daemon.config import config_from_dict, to_mapping
 from exo_daemon.config.schema import TrainingConfig
 from exo_daemon.evaluation import protocols, sources
+from exo_daemon.training import sense_participant
 
 SMALL = {"skc": {"prototypes": 300, "active": [30, 10]}, "learner": {"requantize_every": 50}}
 NETS = ("latent_gvf", "windowed_latent_gvf")
@@ -41,8 +42,11 @@ def test_scores_ignore_masked_and_unlabelled_ticks() -> None:
 def test_lopo_fold_scores_the_held_out_participant_only() -> None:
     config = config_from_dict(SMALL)
     ticks = {p: sources.synthetic_ticks(p, config, max_steps=400) for p in ("11", "12", "13")}
-    fold = protocols.Fold(ticks["13"], [ticks["11"], ticks["12"]])
-    out = protocols.run_lopo(config, fold, NETS, seed=0, opts=TrainingConfig(epochs=2))
+    sensed = {p: sense_participant(config, t, p, t.steps) for p, t in ticks.items()}
+    out = protocols.run_lopo(
+        config, sensed["13"], [sensed["11"], sensed["12"]], NETS, seed=0, opts=TrainingConfig(epochs=2),
+        adapted=ticks["13"],
+    )  # fmt: skip
     assert out["participant"] == "13" and out["n_steps"] == 400
     assert "adapted" in out["nets"]["windowed_latent_gvf"] and "adapted" not in out["nets"]["latent_gvf"]
     for net in NETS:

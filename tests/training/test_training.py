@@ -96,3 +96,26 @@ def test_augmented_wearers_rotate_inertial_triplets_and_scale_emg() -> None:
     ratio = y[:, 18:] / x[:, 18:]  # EMG: one gain per channel for the whole recording
     np.testing.assert_allclose(ratio, ratio[:1].repeat(50, axis=0), rtol=1e-9)
     assert not np.allclose(ratio, 1.0)
+
+
+def test_training_is_reproducible_with_dropout_and_leaves_the_global_generator_alone() -> None:
+    c = small_config()
+    rng = np.random.default_rng(3)
+    recs = [_recording(rng, Pipeline(c), 600, s) for s in (0.0, 0.05)]
+    opts = TrainingConfig(epochs=2, dropout=0.3)
+    weights = []
+    for _ in range(2):
+        torch.manual_seed(123)
+        pipe = Pipeline(c)
+        train(c, recs, pipe, opts, seed=0)
+        weights.append(
+            torch.cat([q.detach().flatten() for q in pipe.policies[pipe.deployed].net.parameters()])
+        )
+        after = torch.rand(1)
+        torch.manual_seed(123)
+        assert torch.equal(after, torch.rand(1))  # training drew nothing from the caller's generator
+    assert torch.equal(weights[0], weights[1])
+    pipe = Pipeline(c)
+    train(c, recs, pipe, opts, seed=1)
+    other = torch.cat([q.detach().flatten() for q in pipe.policies[pipe.deployed].net.parameters()])
+    assert not torch.equal(weights[0], other)  # the seed matters

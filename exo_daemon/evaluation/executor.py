@@ -1,0 +1,119 @@
+"""Where independent evaluation tasks run (docs/results/README.md, "Runs beyond one machine").
+
+Two executors behind one function, :func:`run_tasks`:
+
+- **local** (the default): ``jobs`` worker processes of this machine (``spawn``; one torch thread
+  each), or this process when ``jobs == 1``;
+- **Dask distributed** (``scheduler="tcp://host:port"``): the same tasks sent to a Dask scheduler and
+  its workers, on this machine or others.
+
+Every task is ``fn(task, shared)``: ``shared`` is data every task reads (the label-free stages' output
+of every participant). It crosses to each worker once, not once per task: the local pool hands it to
+each worker at start-up; Dask scatters it to every worker (``broadcast=True``). A task that raises is
+reported by its index with the error, and the others go on.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import sys
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from typing import Any, TypeVar
+
+from tqdm import tqdm
+
+T = TypeVar("T")
+R = TypeVar("R")
+Results = tuple[dict[int, Any], dict[int, str]]
+
+_SHARED: Any = None  # a local worker's copy of ``shared`` (set by _init_worker)
+
+
+def _init_worker(shared: Any) -> None:
+    import torch
+
+    global _SHARED
+    torch.set_num_threads(1)
+    _SHARED = shared
+
+
+def _call(fn: Callable[[Any, Any], Any], task: Any) -> Any:
+    return fn(task, _SHARED)
+
+
+def _error(err: BaseException) -> str:
+    return f"{type(err).__name__}: {err}"
+
+
+def run_tasks(
+    fn: Callable[[T, Any], R],
+    tasks: Sequence[T],
+    shared: Any = None,
+    jobs: int = 1,
+    scheduler: str | None = None,
+    desc: str = "tasks",
+) -> Results:
+    """Run ``fn(task, shared)`` for every task; ``({index: result}, {index: error})``.
+
+    ``fn`` must be importable by name (a module-level function) so that workers can run it.
+    """
+    bar = tqdm(total=len(tasks), desc=desc, unit="task", file=sys.stderr, disable=None)
+    try:
+        if scheduler:
+            return _run_dask(fn, tasks, shared, scheduler, bar)
+        if jobs <= 1 or len(tasks) <= 1:
+            return _run_here(fn, tasks, shared, bar)
+        return _run_local(fn, tasks, shared, min(jobs, len(tasks)), bar)
+    finally:
+        bar.close()
+
+
+def _run_here(fn: Callable[[T, Any], R], tasks: Sequence[T], shared: Any, bar: tqdm) -> Results:
+    done: dict[int, Any] = {}
+    failed: dict[int, str] = {}
+    for i, task in enumerate(tasks):
+        try:
+            done[i] = fn(task, shared)
+        except Exception as err:  # one task's failure is reported; the rest go on
+            failed[i] = _error(err)
+        bar.update(1)
+    return done, failed
+
+
+def _run_local(fn: Callable[[T, Any], R], tasks: Sequence[T], shared: Any, jobs: int, bar: tqdm) -> Results:
+    done: dict[int, Any] = {}
+    failed: dict[int, str] = {}
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker, initargs=(shared,)) as pool:
+        futures = {pool.submit(_call, fn, task): i for i, task in enumerate(tasks)}
+        for fut in as_completed(futures):
+            i = futures[fut]
+            try:
+                done[i] = fut.result()
+            except Exception as err:
+                failed[i] = _error(err)
+            bar.update(1)
+    return done, failed
+
+
+def _run_dask(fn: Callable[[T, Any], R], tasks: Sequence[T], shared: Any, address: str, bar: tqdm) -> Results:
+    try:
+        from distributed import Client
+        from distributed import as_completed as dask_completed
+    except ImportError as err:  # pragma: no cover - a dependency of the package
+        raise RuntimeError("--scheduler needs the 'distributed' package (pip install distributed)") from err
+    done: dict[int, Any] = {}
+    failed: dict[int, str] = {}
+    with Client(address, timeout="30s") as client:
+        data = client.scatter(shared, broadcast=True) if shared is not None else None
+        futures = [client.submit(fn, task, data, pure=False) for task in tasks]
+        index = {f.key: i for i, f in enumerate(futures)}
+        for fut in dask_completed(futures):
+            i = index[fut.key]
+            try:
+                done[i] = fut.result()
+            except Exception as err:
+                failed[i] = _error(err)
+            bar.update(1)
+    return done, failed
