@@ -71,15 +71,19 @@ def run_bench(config: Config | None = None, n: int = 2000, warmup: int = 300) ->
     states = np.array([pipe.normalizer(s.values) for s in stream])
     preds = np.array([pipe.gvfs.update(pipe.coder.active(x), x) for x in states])
     actives = [pipe.coder.active(x) for x in states]
+    for w in pipe.windows:
+        w.reset()
+    windowed = np.array([np.concatenate([w(x) for w in pipe.windows]) for x in states])
+    sigs = windowed if unit.windowed else states  # the deployed net's own signals input
     stages: dict[str, list[float]] = {}
     stages["skc"] = _time(lambda i: pipe.coder.active(states[i]), n)
     stages["gvf_update"] = _time(lambda i: pipe.gvfs.update(actives[i], states[i]), n)
-    stages["policy_int8"] = _time(lambda i: unit.int8.logits(states[i], preds[i]), n)
-    s32 = torch.from_numpy(states.astype(np.float32))
+    stages["policy_int8"] = _time(lambda i: unit.int8.logits(sigs[i], preds[i]), n)
+    s32 = torch.from_numpy(sigs.astype(np.float32))
     p32 = torch.from_numpy(preds.astype(np.float32))
     with torch.inference_mode():
         stages["policy_fp32"] = _time(lambda i: unit.net(s32[i : i + 1], p32[i : i + 1]), n)
-    stages["learn_step"] = _time(lambda i: unit.learner.observe(states[i], preds[i], labels[i]), n)
+    stages["learn_step"] = _time(lambda i: unit.learner.observe(sigs[i], preds[i], labels[i]), n)
     stages["tick"] = _time(lambda i: pipe.step(stream[i]), n)
     stages["tick_with_learn"] = _time(lambda i: pipe.step(stream[i], labels[warmup + i]), n)
     t0 = time.perf_counter()

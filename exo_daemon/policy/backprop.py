@@ -17,14 +17,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from .nets import PolicyNet
+from .nets import PolicyNet, prediction_layer
 
 F32 = NDArray[np.float32]
-
-
-def prediction_layer(net: PolicyNet) -> int:
-    """Index (in :meth:`PolicyNet.linear_layers`) of the layer whose input ends with the predictions."""
-    return {None: -1, "input": 0, "latent": len(net.encoder)}[net.join]
 
 
 class BatchGradient:

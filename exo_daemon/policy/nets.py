@@ -126,6 +126,12 @@ def build_net(kind: str, n_signals: int, n_predictions: int, n_terrains: int, cf
         return PolicyNet(kind, n_signals, n_predictions, n_terrains, cfg)
 
 
+def prediction_layer(net: PolicyNet) -> int:
+    """Index (in :meth:`PolicyNet.linear_layers`) of the layer whose input ends with the predictions, or
+    -1 where they join nowhere."""
+    return {None: -1, "input": 0, "latent": len(net.encoder)}[net.join]
+
+
 def probs(logits: Tensor) -> Tensor:
     """Terrain probabilities from logits (softmax over the last axis)."""
     return torch.softmax(logits, dim=-1)

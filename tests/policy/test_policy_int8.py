@@ -9,19 +9,11 @@ import numpy as np
 import pytest
 import torch
 from conftest import toy_terrains
-from numpy.typing import NDArray
 from safetensors.numpy import load_file, save_file
 
 from exo_daemon.config.schema import PolicyConfig
 from exo_daemon.policy.backprop import BatchGradient
-from exo_daemon.policy.int8 import (
-    Int8Policy,
-    _gptq_factor,
-    _gptq_round,
-    _gptq_solver,
-    _round_columns,
-    torch_logits,
-)
+from exo_daemon.policy.int8 import Int8Policy, torch_logits
 from exo_daemon.policy.learner import FlatAdam, flatten_parameters
 from exo_daemon.policy.nets import NET_KINDS, PolicyNet, build_net
 from exo_daemon.policy.replay import ReservoirBuffer
@@ -86,8 +78,15 @@ def test_int8_agrees_with_float_on_held_out_samples(kind: str, trained: dict) ->
     )
     assert agreement >= 0.99
     assert mean_err < 0.005
-    # the tail is held-out outliers beyond the 256 calibration samples' range (saturated int8 codes;
-    # per-column grids are tighter than one per tensor, so a rare outlier saturates a little more)
+    # Rows on which no code saturates carry rounding error only: the original bound holds there.
+    inputs, _ = q.int8_activations_batch(s, p)
+    saturated = np.any([(x == 127).any(axis=1) for x in inputs], axis=0)
+    row_err = np.abs(fl - ql).max(axis=1) / logit_range
+    print(f"  {saturated.sum()} rows saturate a code; max error elsewhere {row_err[~saturated].max():.4f}")
+    assert saturated.mean() < 0.05 and row_err[~saturated].max() < 0.05
+    # The tail is the saturated rows, held-out outliers beyond 1.2x the 256 calibration rows' range.
+    # Measured: the worst, Input-GVF, 0.106 of the range on 3 of 2000 rows (multiscale 0.056 on 2), the
+    # same with the previous quantizer (GPTQ, every refinement): range, not rounding. Hence 0.15 there.
     assert max_err < 0.15
 
 
@@ -143,7 +142,7 @@ def test_per_channel_weight_scales(trained: dict) -> None:
     net, q, _ = trained["control"]
     st = q.state_arrays()
     w = net.linear_layers()[0].weight.detach().numpy().astype(np.float64)
-    acc_scale, in_step = st["layer0/acc_scale"], st["layer0/input_step"]
+    acc_scale, in_step = st["layer0/acc_scale"], st["signals/step"]  # control: layer 0 takes the signals
     deq = st["layer0/weight_q"] * acc_scale[:, None] / in_step[None, :]
     assert np.all(np.abs(deq - w) <= 0.5 * acc_scale[:, None] / in_step[None, :] + 1e-12)
     assert len(np.unique(acc_scale)) > 1
@@ -169,7 +168,7 @@ def test_signed_inputs_get_a_code_offset(trained: dict) -> None:
 def test_state_round_trip_through_a_file(tmp_path: Path, trained: dict) -> None:
     _, q, (s, p, _) = trained["latent_gvf"]
     save_file(q.state_arrays(), str(tmp_path / "int8.safetensors"))
-    q2 = Int8Policy.from_state_arrays(load_file(str(tmp_path / "int8.safetensors")))
+    q2 = Int8Policy(load_file(str(tmp_path / "int8.safetensors")))
     np.testing.assert_array_equal(q2.logits_batch(s[:50], p[:50]), q.logits_batch(s[:50], p[:50]))
     np.testing.assert_array_equal(q2.logits(s[0], p[0]), q.logits(s[0], p[0]))
 
@@ -182,9 +181,8 @@ def test_immutable_after_build(trained: dict) -> None:
     np.testing.assert_array_equal(q.logits(s[0], p[0]), before)
     with pytest.raises(AttributeError):
         q.kind = "control"
-    wt = q._hidden[0][0]
     with pytest.raises(ValueError, match="read-only"):
-        wt[0, 0] = 1
+        q._layers[0][0][0, 0] = 1
 
 
 def test_out_of_range_inputs_saturate(trained: dict) -> None:
@@ -219,67 +217,35 @@ def test_malformed_arrays_are_refused(trained: dict) -> None:
     st = q.state_arrays()
     st["layer1/weight_q"] = st["layer1/weight_q"].astype(np.int16)
     with pytest.raises(ValueError, match="int8"):
-        Int8Policy.from_state_arrays(st)
+        Int8Policy(st)
     st = q.state_arrays()
     del st["layer3/dequant"]
     with pytest.raises(ValueError, match="incomplete"):
-        Int8Policy.from_state_arrays(st)
+        Int8Policy(st)
     with pytest.raises(ValueError, match="calib_signals"):
         Int8Policy.from_float(net, s[:, :5], p)
     with pytest.raises(ValueError, match="finite"):
         Int8Policy.from_float(net, np.full_like(s[:4], np.nan), p[:4])
 
 
-def test_gptq_fixed_point_equals_the_column_loop() -> None:
-    """The vectorized GPTQ rounding (a fixed point of the triangular system) gives exactly the column
-    loop's int8 weights, on correlated codes with a dead input column."""
-    rng = np.random.default_rng(5)
-    for _ in range(20):
-        n, o = 32, 7
-        codes = np.clip(rng.gamma(1.0, 60.0, (500, n)) * (rng.random(n) > 0.1), 0, 255)
-        codes[:, :4] += codes[:, 4:8]  # correlated inputs: errors really spread
-        codes[:, 9] = 0
-        u = _gptq_factor(np.clip(codes, 0, 255).astype(np.float32))
-        w = rng.normal(0.0, 40.0, (o, n))
-        w *= 127.0 / np.abs(w).max(axis=1, keepdims=True)
-        loop = np.clip(_round_columns(w.T.copy(), u), -127, 127)
-        fixed = _gptq_round(w.T.copy(), _gptq_solver(u))
-        np.testing.assert_array_equal(fixed, loop)
-        assert (fixed != np.rint(w.T)).any()  # GPTQ is not plain rounding here
-
-
 def test_huge_bias_codes_keep_the_fast_path_exact(trained: dict) -> None:
-    """A hidden layer whose bias dwarfs its weights gets bias codes near 2**30, so the fused bias
-    ``bq·M + 2^(s-1)`` of the single-sample path leaves float64's exact range: the build must fall back
-    to integer arithmetic (for from_float and requantized) and the path must still equal the literal
-    int8/int32 scheme."""
+    """A hidden layer whose bias dwarfs its weights gets bias codes at their limit 2**30 and a tiny
+    requantization ratio, so the shift reaches its cap (40) and ``acc·M`` lies far beyond float32's exact
+    integers: the fast path's float64 registers must still equal the literal int8/int32 scheme (for
+    from_float and requantized)."""
     net, _, (s, p, _) = trained["control"]
     layer = net.linear_layers()[1]
     saved = layer.weight.detach().clone(), layer.bias.detach().clone()
-
-    def fused(build: Int8Policy) -> NDArray[np.int64]:
-        st = build.state_arrays()
-        bq, mult = st["layer1/bias_q"].astype(np.int64), st["layer1/multiplier"]
-        return bq * mult + (1 << (int(st["layer1/shift"][0]) - 1))
-
-    def beyond_float64(exact: NDArray[np.int64]) -> bool:
-        return bool(((np.abs(exact) > 2**53) & (exact % 2 == 1)).any())  # not a float64 number
-
     try:
-        built = None
-        # which weight scale yields an odd fused bias beyond 2**53 depends on the trained weights: try a few
-        for scale in (1.5e-5, 1.3e-5, 1.7e-5, 1.1e-5, 1.9e-5, 1.2e-5, 1.4e-5, 1.6e-5):
-            with torch.no_grad():
-                layer.weight.copy_(saved[0] * scale)
-                layer.bias.copy_(torch.linspace(0.5, 1.0, layer.bias.numel()))
-            q = Int8Policy.from_float(net, s[:256], p[:256])
-            if beyond_float64(fused(q)) and beyond_float64(fused(q.requantized(net))):
-                built = q
-                break
-        assert built is not None, "no weight scale produced bias codes beyond float64's exact range"
-        for build in (built, built.requantized(net)):
-            exact = fused(build)
-            np.testing.assert_array_equal(build._hidden[1][0][0], exact)
+        with torch.no_grad():
+            layer.weight.mul_(1e-6)
+            layer.bias.copy_(torch.linspace(0.5, 1.0, layer.bias.numel()))
+        q = Int8Policy.from_float(net, s[:256], p[:256])
+        for build in (q, q.requantized(net)):
+            st = build.state_arrays()
+            bq, mult = st["layer1/bias_q"].astype(np.int64), st["layer1/multiplier"]
+            assert np.abs(bq).max() > 2**25  # the bias dominates the accumulator
+            assert int(st["layer1/shift"][0]) == 40 and 2**40 < int((np.abs(bq) * mult).max()) < 2**53
             batch = build.logits_batch(s[:50], p[:50])
             single = np.stack([build.logits(s[i], p[i]) for i in range(50)])
             np.testing.assert_array_equal(single, batch)
@@ -287,3 +253,16 @@ def test_huge_bias_codes_keep_the_fast_path_exact(trained: dict) -> None:
         with torch.no_grad():
             layer.weight.copy_(saved[0])
             layer.bias.copy_(saved[1])
+
+
+@pytest.mark.parametrize("kind", NET_KINDS)
+def test_bias_correction_centres_the_logits_on_the_calibration_rows(kind: str, trained: dict) -> None:
+    """Empirical bias correction: on the rows it was calibrated on, each logit's mean error is at most
+    the rounding of its bias code, half an accumulator unit (plain rounding leaves several units)."""
+    net, _, (s, p, _) = trained[kind]
+    q = Int8Policy.from_float(net, s[:256], p[:256])
+    units = (q.logits_batch(s[:256], p[:256]) - torch_logits(net, s[:256], p[:256])) / q.state_arrays()[
+        f"layer{len(net.linear_layers()) - 1}/dequant"
+    ]
+    print(f"{kind}: mean logit error in accumulator units {np.abs(units.mean(axis=0)).max():.3f}")
+    assert np.abs(units.mean(axis=0)).max() <= 0.5 + 1e-3

@@ -1,11 +1,13 @@
-"""int8 quality inside the learning pipeline (issue 2 item 7 follow-up): a Latent-GVF net trained by the
-real :class:`Pipeline` on the simulated paper stream, quantized fresh on its replay buffer, must agree
-with its float net on >= 99 % of held-out stream ticks; with the default ``requantize_every`` the
-deployed int8 net must agree with the float net on >= 98.5 % of the ticks as it learns; and the cheap
-:meth:`Int8Policy.requantized` rebuild must equal a full build for unchanged weights."""
+"""int8 quality inside the learning pipeline (docs/method.md §4): a Latent-GVF net trained by the real
+:class:`Pipeline` on the simulated paper stream, quantized fresh on its replay buffer, must agree with
+its float net on >= 99 % of held-out stream ticks, with a reduced SKC and with the paper's (5000
+prototypes, 500/100/25 active); with the default ``requantize_every`` the deployed int8 net must agree
+with the float net on >= 98.5 % of the ticks as it learns; and the cheap :meth:`Int8Policy.requantized`
+rebuild must equal a quantizer written here from the equations of :mod:`exo_daemon.policy.quantize`."""
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import numpy as np
@@ -15,7 +17,7 @@ import torch
 from exo_daemon.config import config_from_dict
 from exo_daemon.pipeline import Pipeline
 from exo_daemon.policy.int8 import Int8Policy, torch_logits
-from exo_daemon.policy.nets import build_net
+from exo_daemon.policy.nets import PolicyNet, build_net
 from exo_daemon.sample_set import SampleSet
 from firmware_sim.gait import simulate, values_by_name
 from firmware_sim.participant import participant
@@ -23,12 +25,13 @@ from firmware_sim.scenario import load_scenario
 
 N_TICKS, HELD_OUT = 2400, 800  # the last HELD_OUT ticks are evaluated (minus those in the buffer)
 SMALL = {"skc": {"prototypes": 500, "active": [50, 10, 3]}, "policy": {"net": "latent_gvf"}}  # smaller SKC
+PAPER = {"policy": {"net": "latent_gvf"}}  # the default SKC: the paper's K = 5000, 500/100/25 active
 
 
-@pytest.fixture(scope="module")
-def trained() -> dict[str, Any]:
+def _run(overrides: dict[str, Any]) -> dict[str, Any]:
     """The paper scenario, participant 1, through a Pipeline with the default learner config."""
-    config = config_from_dict(SMALL)
+    config = config_from_dict(overrides)
+    assert config.skc.prototypes == overrides.get("skc", {}).get("prototypes", 5000)
     pipe = Pipeline(config, with_fp32=True)
     ticks = list(simulate(load_scenario("paper"), participant(1), config.terrains))[:N_TICKS]
     states, preds, agree = [], [], []
@@ -45,7 +48,21 @@ def trained() -> dict[str, Any]:
     }
 
 
-def test_fresh_int8_agrees_with_the_pipeline_trained_net_on_held_out_ticks(trained: dict) -> None:
+@pytest.fixture(scope="module")
+def trained() -> dict[str, Any]:
+    return _run(SMALL)
+
+
+@pytest.fixture(scope="module")
+def paper() -> dict[str, Any]:
+    return _run(PAPER)
+
+
+@pytest.mark.parametrize("run", ["trained", "paper"])
+def test_fresh_int8_agrees_with_the_pipeline_trained_net_on_held_out_ticks(
+    run: str, request: pytest.FixtureRequest
+) -> None:
+    trained = request.getfixturevalue(run)
     unit = trained["pipe"].policies["latent_gvf"]
     buf, n = unit.learner.buffer, trained["pipe"].config.learner.calibration_samples
     assert len(buf) == buf.capacity and n >= len(buf)  # the default calibrates on the whole buffer
@@ -59,7 +76,7 @@ def test_fresh_int8_agrees_with_the_pipeline_trained_net_on_held_out_ticks(train
     err = np.abs(fl - ql)
     logit_range = float(fl.max() - fl.min())
     print(
-        f"fresh int8 vs float on {len(s)} held-out ticks: agreement {agreement:.4f}; |logit error| "
+        f"{run}: fresh int8 vs float on {len(s)} held-out ticks: agreement {agreement:.4f}; |logit error| "
         f"mean {err.mean():.4f}, p99 {np.quantile(err, 0.99):.3f}, max {err.max():.3f} "
         f"(logit range {logit_range:.1f})"
     )
@@ -67,25 +84,77 @@ def test_fresh_int8_agrees_with_the_pipeline_trained_net_on_held_out_ticks(train
     assert err.mean() < 0.005 * logit_range
 
 
-def test_default_requantization_keeps_the_deployed_net_in_step_with_the_float_net(trained: dict) -> None:
+@pytest.mark.parametrize("run", ["trained", "paper"])
+def test_default_requantization_keeps_the_deployed_net_in_step_with_the_float_net(
+    run: str, request: pytest.FixtureRequest
+) -> None:
+    trained = request.getfixturevalue(run)
     agree = trained["agree"]
     in_stream = float(agree[N_TICKS // 2 :].mean())
-    print(f"in-stream int8/float top-1 agreement over ticks {N_TICKS // 2}-{N_TICKS}: {in_stream:.4f}")
+    print(f"{run}: in-stream int8/float top-1 agreement over ticks {N_TICKS // 2}-{N_TICKS}: {in_stream:.4f}")
     assert in_stream >= 0.985
     unit = trained["pipe"].policies["latent_gvf"]
     every = trained["pipe"].config.learner.requantize_every
     assert unit.version == unit.learner.updates // every
 
 
-def test_requantized_equals_a_full_build_for_unchanged_weights(trained: dict) -> None:
+def _reference(
+    net: PolicyNet, calibrated: PolicyNet, rows: tuple[Any, Any], built: Int8Policy
+) -> dict[str, Any]:
+    """The int8 arrays of ``net``'s weights on the grids and mean inputs of ``built`` (a build of
+    ``calibrated`` on ``rows``), from the equations of :mod:`exo_daemon.policy.quantize`: torch for the
+    float pass, ``built``'s literal int8 path for the chain's codes (the builder uses neither)."""
+    sig, pred = (torch.from_numpy(np.asarray(r, dtype=np.float64)) for r in rows)
+    calibrated = copy.deepcopy(calibrated).double()  # float64, as the builder's own pass
+    st = built.state_arrays()
+    codes, _ = built.int8_activations_batch(*rows)
+    x, in_steps, out_steps, means = sig, [], [], []
+    with torch.no_grad():
+        for i, m in enumerate(calibrated.linear_layers()):
+            step = st["signals/step"] if i == 0 else out_steps[-1]
+            if i == built.pred_layer:
+                x, step = torch.cat((x, pred), dim=1), np.concatenate((step, st["predictions/step"]))
+            in_steps.append(step)
+            means.append(x.mean(dim=0).numpy())
+            x = torch.relu(m(x))
+            top = x.max(dim=0).values.numpy()
+            out_steps.append(1.2 / 255 * np.where(top > 0, top, top.max()))
+    out: dict[str, Any] = {}
+    for i, m in enumerate(net.linear_layers()):
+        w, b = m.weight.detach().double().numpy(), m.bias.detach().double().numpy()
+        a = np.abs(w * in_steps[i]).max(axis=1) / 127
+        wq = np.rint(w * in_steps[i] / a[:, None])
+        out[f"layer{i}/weight_q"] = wq
+        out[f"layer{i}/bias_q"] = np.rint((w @ means[i] + b) / a - wq @ (codes[i] + 128.0).mean(axis=0))
+        if i < len(means) - 1:
+            ratio = a / out_steps[i]
+            sh = min(40, 21 - int(np.floor(np.log2(ratio.max()))))
+            out[f"layer{i}/shift"], out[f"layer{i}/multiplier"] = np.array([sh]), np.rint(ratio * 2.0**sh)
+    return out
+
+
+def test_requantized_equals_the_equations_on_new_weights(trained: dict) -> None:
+    """The shortcut rebuild of changed weights against :func:`_reference` (an independent path)."""
     unit = trained["pipe"].policies["latent_gvf"]
-    buf = unit.learner.buffer
-    q = Int8Policy.from_float(unit.net, buf.signals, buf.predictions)
-    again = q.requantized(unit.net)
-    a, b = q.state_arrays(), again.state_arrays()
-    assert a.keys() == b.keys()
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    rows = (unit.learner.buffer.signals, unit.learner.buffer.predictions)
+    net, calibrated = unit.net, copy.deepcopy(unit.net)
+    q = Int8Policy.from_float(net, *rows)
+    saved = [m.weight.detach().clone() for m in net.linear_layers()]
+    try:
+        gen = torch.Generator().manual_seed(1)
+        with torch.no_grad():  # as if learning had moved every weight by ~20 %
+            for m in net.linear_layers():
+                m.weight.mul_(1.0 + 0.2 * torch.randn(m.weight.shape, generator=gen))
+        got, want = q.requantized(net).state_arrays(), _reference(net, calibrated, rows, q)
+        for k, v in want.items():
+            diff = np.abs(got[k].astype(np.float64) - v)
+            # a value on a .5 boundary may round either way by float order: rarely, by one
+            assert diff.max() <= 1 and (diff == 0).mean() > 0.99, (k, diff.max(), (diff == 0).mean())
+        assert (got["layer0/weight_q"] != np.asarray(q.state_arrays()["layer0/weight_q"])).any()
+    finally:
+        with torch.no_grad():
+            for m, w in zip(net.linear_layers(), saved, strict=True):
+                m.weight.copy_(w)
 
 
 def test_requantized_follows_new_weights(trained: dict) -> None:
@@ -111,7 +180,7 @@ def test_requantized_follows_new_weights(trained: dict) -> None:
             f"after a weight change: stale build agrees {stale:.3f} (max logit error {err_stale:.3f} of the "
             f"range), requantized {follows:.3f} ({err_fresh:.3f})"
         )
-        assert stale < 0.95 and follows >= 0.98, (stale, follows)
+        assert stale < 0.9 and follows >= 0.98, (stale, follows)
         assert err_fresh < 0.5 * err_stale, (err_fresh, err_stale)  # the rebuild tracks the new weights
         one = fresh.logits(s[0].astype(np.float64), p[0].astype(np.float64))
         np.testing.assert_array_equal(one, fresh.logits_batch(s[:1], p[:1])[0])
@@ -123,7 +192,7 @@ def test_requantized_follows_new_weights(trained: dict) -> None:
 
 def test_requantized_needs_a_calibrated_build_of_the_same_net(trained: dict) -> None:
     unit = trained["pipe"].policies["latent_gvf"]
-    loaded = Int8Policy.from_state_arrays(unit.int8.state_arrays())
+    loaded = Int8Policy(unit.int8.state_arrays())
     assert not loaded.can_requantize and unit.int8.can_requantize
     with pytest.raises(ValueError, match="calibration"):
         loaded.requantized(unit.net)
