@@ -1,9 +1,11 @@
-"""CLEAR-style continual learner for a policy net (seed paper §Methods; Rolnick et al. 2019; DESIGN.md §2).
+"""CLEAR-style continual learner for a policy net (seed paper §Methods; Rolnick et al. 2019; docs/method.md §5).
 
 Every labelled tick goes into a window of the ``batch_recent`` newest samples and into a reservoir replay
 buffer (:class:`.replay.ReservoirBuffer`). Once the window is full, each tick does one Adam step
 (lr ``cfg.lr``, the paper's 0.001) on cross-entropy over a batch of the recent window plus
-``batch_replay`` replayed samples (16 + 16 = 32 by default, the paper's 50-50 new/replay split).
+``batch_replay`` replayed samples (16 + 16 = 32 by default, the paper's 50-50 new/replay split). As in
+CLEAR, the replayed half is drawn before the tick's sample enters the reservoir, so a batch never holds
+the current sample twice (and the first step waits until the reservoir holds ``batch_replay`` samples).
 
 Speed (one step must fit a 30.3 ms tick next to everything else; target p50 <= 1 ms). The batch lives
 in preallocated numpy arrays. The learner re-seats the net's parameters and gradients as views into one
@@ -129,24 +131,22 @@ class ContinualLearner:
         Bad input raises ValueError before anything is stored.
         """
         self._check(signals, predictions, label)
+        n_r, n_replay, buf = self.cfg.batch_recent, self.cfg.batch_replay, self.buffer
+        ready = self._recent_count + 1 >= n_r and len(buf) >= n_replay
+        if ready and n_replay:  # the replayed half first, from the buffer without this sample (CLEAR)
+            idx = buf.sample_indices(n_replay)
+            np.take(buf.signals, idx, axis=0, out=self._sig[n_r:])
+            np.take(buf.predictions, idx, axis=0, out=self._pred[n_r:])
+            np.take(buf.labels, idx, axis=0, out=self._lab[n_r:])
         i = self._recent_pos
         self._sig[i] = signals
         self._pred[i] = predictions
         self._lab[i] = label
-        self._recent_pos = (i + 1) % self.cfg.batch_recent
-        self._recent_count = min(self._recent_count + 1, self.cfg.batch_recent)
-        self.buffer.add(signals, predictions, int(label))
-        if self._recent_count < self.cfg.batch_recent or len(self.buffer) < self.cfg.batch_replay:
+        self._recent_pos = (i + 1) % n_r
+        self._recent_count = min(self._recent_count + 1, n_r)
+        buf.add(signals, predictions, int(label))
+        if not ready:
             return None
-        return self._step()
-
-    def _step(self) -> float:
-        n_r, buf = self.cfg.batch_recent, self.buffer
-        if self.cfg.batch_replay:
-            idx = buf.sample_indices(self.cfg.batch_replay)
-            np.take(buf.signals, idx, axis=0, out=self._sig[n_r:])
-            np.take(buf.predictions, idx, axis=0, out=self._pred[n_r:])
-            np.take(buf.labels, idx, axis=0, out=self._lab[n_r:])
         loss = self._gradient.loss_and_grad(self._sig, self._pred, self._lab)  # writes the net's .grad
         self.optimizer.step()
         self.updates += 1

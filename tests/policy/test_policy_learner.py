@@ -35,12 +35,31 @@ def _weights(net: PolicyNet) -> list[torch.Tensor]:
     return [v.clone() for v in net.state_dict().values()]
 
 
-def test_first_step_when_the_recent_window_is_full() -> None:
+def test_first_step_when_the_recent_window_and_the_replay_draw_are_full() -> None:
+    """16 recent samples, and 16 in the reservoir before the 17th arrives (the replayed half is drawn
+    from the reservoir as it was before the tick's own sample)."""
     lrn = _learner("latent_gvf")
     losses = _feed(lrn, 20, seed=0)
-    assert losses[:15] == [None] * 15
-    assert all(isinstance(v, float) and v > 0 for v in losses[15:])
-    assert lrn.updates == 5 and lrn.buffer.seen == 20
+    assert losses[:16] == [None] * 16
+    assert all(isinstance(v, float) and v > 0 for v in losses[16:])
+    assert lrn.updates == 4 and lrn.buffer.seen == 20
+
+
+def test_the_replayed_half_never_holds_the_current_sample() -> None:
+    """CLEAR draws the replayed half before the current sample enters the reservoir. Drawn after, each
+    of the 184 steps here would replay the sample just added with probability 16/n (about 40 times)."""
+    lrn = _learner("latent_gvf")
+    s, p, y = toy_terrains(200, N_S, N_T, seed=3)
+    n_r, stepped = lrn.cfg.batch_recent, 0
+    for i in range(200):
+        if lrn.observe(s[i], p[i], int(y[i])) is None:
+            continue
+        stepped += 1
+        replayed = lrn._sig[n_r:]
+        assert not (replayed == s[i]).all(axis=1).any(), i
+        seen_before = {row.tobytes() for row in s[:i]}
+        assert all(row.tobytes() in seen_before for row in replayed)  # all from earlier ticks
+    assert stepped == 200 - 16
 
 
 def test_flat_adam_is_torch_adam() -> None:
@@ -58,7 +77,7 @@ def test_flat_adam_is_torch_adam() -> None:
         torch.nn.functional.cross_entropy(mine(s, p), y).backward()
         opt.step()
     for a, b in zip(ref.parameters(), mine.parameters(), strict=True):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)
     assert not torch.equal(ref.out.weight, build_net("latent_gvf", N_S, N_S, N_T, PolicyConfig()).out.weight)
 
 
@@ -171,7 +190,7 @@ def test_bad_input_is_a_clear_error_and_stores_nothing() -> None:
     for s, p, y, msg in bad_cases:
         with pytest.raises(ValueError, match=msg):
             lrn.observe(s, p, y)  # type: ignore[arg-type]
-    assert lrn.buffer.seen == 20 and lrn.updates == 5
+    assert lrn.buffer.seen == 20 and lrn.updates == 4
     for x, y2 in zip(before, _weights(lrn.net), strict=True):
         assert torch.equal(x, y2)
 
