@@ -7,8 +7,8 @@ len(c)·K. Levels nest (the 25 nearest are among the 100 nearest, which are amon
 sorted c_1 nearest prototypes give every level.
 
 Ties are broken by prototype index (lower wins), so the coding is a pure function of (prototypes, S).
-Speed: prototypes are ranked on ``|P|² − 2P·S`` (one mat-vec and ``argpartition``); only when two
-distances at a level boundary lie within a rounding margin are they re-ranked on exact distances, so the
+Speed: prototypes are ranked on ``|P|² − 2P·S`` (one mat-vec and ``argpartition``); only when two of
+the c_1 + 1 nearest distances lie within a rounding margin are they re-ranked on exact distances, so the
 result always equals a full sort of exact distances (``brute_force_active``).
 """
 
@@ -62,11 +62,11 @@ class SelectiveKanervaCoder:
         return int(sum(self.levels))
 
     def nearest(self, state: NDArray[np.float64]) -> NDArray[np.int64]:
-        """The c_1 nearest prototype indices, ordered by (distance, index).
+        """The c_1 nearest prototype indices, ordered by (exact distance, index).
 
-        Fast path: rank on ``|P|² − 2P·S``. Its rounding error is far below ``_MARGIN``, so where every
-        level boundary has a gap wider than the margin the ranking equals the exact one. Otherwise (near
-        ties, duplicate prototypes) the candidates near the boundary are re-ranked on exact distances.
+        Fast path: rank on ``|P|² − 2P·S``. Its rounding error is far below ``_MARGIN``, so where the c_1
+        candidates and the next prototype are all more than the margin apart the ranking equals the exact
+        one. Otherwise (near ties, duplicate prototypes) the candidates are re-ranked on exact distances.
         """
         c1 = self.levels[0]
         approx = self._approx
@@ -79,9 +79,8 @@ class SelectiveKanervaCoder:
             clear = approx[part[c1]] - approx[cand].max() > _MARGIN
         else:
             cand, clear = np.arange(len(approx)), True
-        sub = approx[cand]
-        order = np.argsort(sub)
-        if clear and all(sub[order[c]] - sub[order[c - 1]] > _MARGIN for c in self.levels[1:]):
+        order = np.argsort(approx[cand])
+        if clear and (c1 < 2 or float(np.diff(approx[cand[order]]).min()) > _MARGIN):
             return cand[order].astype(np.int64)
         return self._nearest_exact(state, approx)
 

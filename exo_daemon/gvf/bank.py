@@ -1,6 +1,6 @@
 """A bank of GVFs learned together by true online TD(λ) over binary sparse features (paper Algorithm 2).
 
-The trace update does not depend on the cumulant (DESIGN.md §2), so every GVF of a (γ, λ, α) group
+The trace update does not depend on the cumulant (docs/method.md §3), so every GVF of a (γ, λ, α) group
 shares one trace vector ``e``; the group's weights form one matrix W (features × GVFs) and each step is
 two rank-1 updates of it. With binary features given as active indices, per group and step:
 
@@ -147,7 +147,9 @@ class GVFBank:
         g.e[x] += 1.0 - a * gl * ex  #     + x − αγλ(eᵀx)x
         dv = v - g.v_old
         u = (delta + dv).astype(self.dtype)
-        self._ger(a, g.e, u, a=g.w.T, overwrite_a=True)  # W += α(δ + V − V_old) ⊗ e
+        # W += α(δ + V − V_old) ⊗ e. BLAS ger on Wᵀ (Fortran order, the same memory) updates it in place
+        # and returns it; taking the return value keeps W right even if scipy ever had to copy.
+        g.w = self._ger(a, g.e, u, a=g.w.T, overwrite_a=True).T
         sub = np.take(g.w, x, axis=1)
         sub -= (a * dv).astype(self.dtype)[:, None]
         g.w[:, x] = sub  # W −= α(V − V_old) ⊗ x

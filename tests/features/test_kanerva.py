@@ -60,3 +60,17 @@ def test_other_level_layouts(levels: tuple[int, ...]) -> None:
     coder = SelectiveKanervaCoder(4, SKCConfig(prototypes=60, active=levels, seed=2))
     for s in np.random.default_rng(3).random((20, 4)):
         np.testing.assert_array_equal(coder.active(s), brute_force_active(coder.prototypes, s, levels))
+
+
+def test_nearest_is_ordered_by_distance_then_index_as_a_full_sort() -> None:
+    """``nearest`` promises (exact distance, index) order over all c_1, not only each level's set."""
+    rng = np.random.default_rng(11)
+    paper = SelectiveKanervaCoder(30, SKCConfig())
+    twins = SelectiveKanervaCoder(3, SKCConfig(prototypes=40, active=(10, 4, 2), seed=3))
+    twins.prototypes[20:] = twins.prototypes[:20]  # exact ties inside the levels, not only at boundaries
+    twins._sq_norms = np.einsum("ij,ij->i", twins.prototypes, twins.prototypes)
+    for coder, states in ((paper, rng.random((60, 30))), (twins, rng.random((30, 3)))):
+        for s in states:
+            d = np.einsum("ij,ij->i", coder.prototypes - s, coder.prototypes - s)
+            full = np.lexsort((np.arange(coder.n_prototypes), d))[: coder.levels[0]]
+            np.testing.assert_array_equal(coder.nearest(s), full)

@@ -95,6 +95,19 @@ def test_vectorized_bank_equals_per_gvf_algorithm_2_step_by_step() -> None:
                 assert pred[gi * n_sig + s] == pytest.approx((1 - g.gamma) * r.value(x), rel=1e-10, abs=1e-13)
 
 
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_the_rank1_update_stays_in_the_weight_matrix_itself(dtype: type[np.floating]) -> None:
+    """BLAS ger updates Wᵀ in place (no copy of the whole matrix per step) and W stays C-ordered, as
+    the rest of the step (column gathers and scatters) assumes; the values are checked above."""
+    bank = GVFBank(200, 10, 3, (GVFGroup(0.94, 0.5, 0.1),), dtype)
+    w = bank.groups[0].w
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        bank.update(np.sort(rng.choice(200, 10, replace=False)), rng.random(3))
+    assert bank.groups[0].w.ctypes.data == w.ctypes.data and bank.groups[0].w.flags.c_contiguous
+    assert np.abs(w).max() > 0  # the original buffer holds the learned weights
+
+
 def test_prediction_converges_to_the_true_discounted_return_of_a_known_signal() -> None:
     """Gait-like periodic signal, 33 steps a cycle: after learning, (1−γ)V ≈ (1−γ)Σγ^k Z_{t+1+k}."""
     gamma, period, cycles = 0.94, 33, 150
