@@ -20,6 +20,7 @@ from pathlib import Path
 import can
 import yaml
 
+from exo_daemon.canbus.ingest import open_bus
 from exo_daemon.config import Config, ConfigError, default_config, load_config
 
 from .scenario import packaged_scenarios
@@ -51,7 +52,7 @@ def frames_from_args(args: argparse.Namespace, t0: float) -> Iterator[list[can.M
 def run(args: argparse.Namespace) -> int:
     """Send onto a live bus at 33 Hz (or as fast as possible with ``--fast``)."""
     frames = frames_from_args(args, t0=time.time())
-    with can.Bus(interface=args.interface, channel=args.channel, bitrate=args.bitrate) as bus:
+    with open_bus(args.interface, args.channel, args.bitrate) as bus:
         stats = send_ticks(bus, frames, realtime=not args.fast)
     print(f"ticks={stats.ticks} sent={stats.sent} send_errors={stats.send_errors} late={stats.late_ticks}")
     return 0

@@ -34,6 +34,11 @@ log = logging.getLogger(__name__)
 BUS_STATES = {can.BusState.ACTIVE: "active", can.BusState.PASSIVE: "passive", can.BusState.ERROR: "bus_off"}
 
 
+def open_bus(interface: str, channel: str, bitrate: int) -> can.BusABC:
+    """The python-can bus the daemon, its replay and the firmware simulator open (``can`` config keys)."""
+    return can.Bus(interface=interface, channel=channel, bitrate=bitrate)
+
+
 def database_for(config: Config) -> Database:
     """The DBC named by ``config.can.dbc`` (empty: the packaged one)."""
     return load_database(config.can.dbc)
@@ -230,9 +235,7 @@ class CanIngest:
         self.clock = clock
         self.queue_size = queue_size
         self.reopen_after_s = reopen_after_s
-        self._factory = bus_factory or (
-            lambda: can.Bus(interface=cfg.interface, channel=cfg.channel, bitrate=cfg.bitrate)
-        )
+        self._factory = bus_factory or (lambda: open_bus(cfg.interface, cfg.channel, cfg.bitrate))
         self.bus: can.BusABC | None = None
         self.notifier: can.Notifier | None = None
         self.rx = _Receiver(queue_size, clock)

@@ -14,7 +14,7 @@ from typing import Any
 
 import can
 
-from exo_daemon.canbus.ingest import CanIngest, IngestCore
+from exo_daemon.canbus.ingest import CanIngest, IngestCore, open_bus
 from exo_daemon.canbus.replay import LogError, lockstep, read_log, replay_onto_bus
 from exo_daemon.config import Config, ConfigError, default_config, load_config
 from exo_daemon.sample_set import SampleSet
@@ -153,9 +153,7 @@ def replay_log(
         return 2
     try:
         if not lockstep:
-            bus = can.Bus(
-                interface=config.can.interface, channel=config.can.channel, bitrate=config.can.bitrate
-            )
+            bus = open_bus(config.can.interface, config.can.channel, config.can.bitrate)
             try:
                 stats = replay_onto_bus(read_log(log_path), bus)
             finally:
