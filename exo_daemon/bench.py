@@ -131,7 +131,7 @@ def _busy(stop_at: float, cpu: int | None) -> None:  # pragma: no cover - runs i
 
 
 def run_realtime(seconds: float, loaded: bool, probe_samples: int = 0) -> dict[str, Any]:
-    """The daemon's real 33 Hz loop with learning on simulated nodes and real Zenoh (DESIGN.md §4).
+    """The daemon's real 33 Hz loop with learning on simulated nodes and real Zenoh (docs/method.md §8).
 
     ``loaded``: a busy process is pinned to the core the loop is not on. ``probe_samples``: a Zenoh
     subscriber in another process receives that many mode samples; their age since tick start is

@@ -1,4 +1,4 @@
-"""Simulated sensor nodes of the exoskeleton (issue 3 item 2): pure gait generator, CAN frame source, CLI."""
+"""Simulated sensor nodes of the exoskeleton: pure gait generator, CAN frame source, CLI."""
 
 from .gait import SIGNAL_NAMES, Tick, simulate
 from .participant import Participant, participant

@@ -1,4 +1,4 @@
-"""Faults injected on command (issue 3 item 2), parsed from ``KIND[:key=value,...]``.
+"""Faults injected on command (the fault matrix of docs/reliability.md), parsed from ``KIND[:key=value,...]``.
 
 Value faults act on the node's reading before it is encoded: ``stuck`` (frozen), ``nan`` (sent as
 "invalid"), ``range`` (an out-of-range ``value``), ``noise`` (a Gaussian burst of ``std``).

@@ -1,6 +1,6 @@
 """The frame sender: puts each tick's frames on a bus at 33 Hz against absolute deadlines.
 
-Clock and sockets live here, not in the generator (DESIGN.md §4: deadline += period, skip ahead when a
+Clock and sockets live here, not in the generator (docs/method.md §8: deadline += period, skip ahead when a
 whole period is lost). A failed send (ENOBUFS, link down) is counted and the run goes on.
 """
 

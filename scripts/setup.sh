@@ -5,7 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 # System packages: python3-venv (stock Debian's python3 has no venv without it), systemd-analyze (unit
-# verification), what the vcan VM needs (DESIGN.md §3), debootstrap for the systemd VM's root file
+# verification), what the vcan VM needs (docs/method.md §10), debootstrap for the systemd VM's root file
 # system (docs/deployment.md), openssl (TLS test certificates), chromium (the dashboard's browser test).
 APT_PACKAGES=(python3-venv systemd qemu-system-x86 busybox-static linux-image-amd64 iproute2 kmod openssl
   debootstrap chromium)

@@ -1,4 +1,4 @@
-"""Session-wide test plumbing: where ``@pytest.mark.vcan`` tests run (DESIGN.md §3).
+"""Session-wide test plumbing: where ``@pytest.mark.vcan`` tests run (docs/method.md §10).
 
 With a usable vcan0 (AF_CAN + vcan0 up, or inside the test VM: EXO_IN_VCAN_VM=1) vcan tests run here;
 otherwise they are deselected and tests/vcan/test_vcan_in_vm.py runs them all inside one VM. In CI

@@ -1,4 +1,4 @@
-"""Bus load from the DBC (issue 3 item 1): worst-case frame bits × send rate, against the bitrate.
+"""Bus load from the DBC: worst-case frame bits × send rate, against the bitrate.
 
 Worst-case classic-CAN frame length (Davis, Burns, Bril, Lukkien 2007, eq. 1): ``g + 8·s + 13 +
 ⌊(g + 8·s − 1) / 4⌋`` bits for ``s`` data bytes, ``g`` = 34 (11-bit id) or 54 (29-bit id): the stuffable

@@ -1,4 +1,4 @@
-"""The DBC contract between sensor firmware and daemon (issue 3 item 1), generated from a montage.
+"""The DBC contract between sensor firmware and daemon (docs/method.md §9), generated from a montage.
 
 Conventions every message follows (classic CAN, 8-byte frames, 11-bit ids, little-endian signals):
 - bytes 0–5: payload, at most three 16-bit unsigned signals ``phys = offset + scale · raw``; the raw

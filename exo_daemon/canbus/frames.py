@@ -3,7 +3,7 @@
 Every message carries a 4-bit rolling counter (byte 6, bits 0–3) and a CRC-8 (SAE J1850: poly 0x1D,
 init 0xFF, final xor 0xFF) over the frame id (2 bytes little-endian, 4 for extended ids) and bytes 0–6,
 in byte 7 — as AUTOSAR E2E profile 1 does — so loss and duplication (counter) and corruption or a
-misrouted id (checksum) are detectable (issue 3 item 1). Values are physical; NaN travels as ``"invalid"``.
+misrouted id (checksum) are detectable. Values are physical; NaN travels as ``"invalid"``.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""CAN ingest (issue 3 item 3): frames → per-tick :class:`~exo_daemon.sample_set.SampleSet`.
+"""CAN ingest: frames → per-tick :class:`~exo_daemon.sample_set.SampleSet`.
 
 :class:`IngestCore` is the pure, lockstep part: feed it ``can.Message`` objects, take a snapshot at a
 time; everything is driven by the message timestamps and the snapshot time, so replay and evaluation
@@ -6,7 +6,7 @@ are deterministic. It keeps the latest valid value per channel (sample-and-hold)
 when it last changed, and counts integrity problems; nothing in it raises. :class:`CanIngest` is the
 live edge: a python-can bus from :class:`~exo_daemon.config.CANConfig`, a ``can.Notifier`` whose
 listener handles ``on_error``, a bounded queue (overflow counted), and reopening after the bus fails
-(a Notifier thread ends on its first error, DESIGN.md §4).
+(a Notifier thread ends on its first error, docs/method.md §9).
 """
 
 from __future__ import annotations

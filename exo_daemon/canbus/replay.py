@@ -1,4 +1,4 @@
-"""Replay of a recorded CAN log (issue 3 item 4), any python-can format (``can.LogReader``).
+"""Replay of a recorded CAN log through the same pipeline (docs/method.md §7), any python-can format (``can.LogReader``).
 
 Two ways: :func:`replay_onto_bus` sends at recorded timing (``can.MessageSync``) onto a bus (vcan0,
 virtual); :func:`lockstep` feeds an :class:`~.ingest.IngestCore` straight from the messages and ticks at

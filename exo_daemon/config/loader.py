@@ -197,7 +197,7 @@ def parse_yaml(text: str, source: str = "<string>") -> Any:
 
 
 def check_file_safety(path: Path, st: os.stat_result, key: str = "", *, secret: bool = False) -> None:
-    """Refuse a file others could have altered (issue 6 item 5, as sshd's StrictModes): it must be a
+    """Refuse a file others could have altered (docs/security.md "File permissions", as sshd's StrictModes): it must be a
     regular file owned by root or by this process's user and writable by nobody else; a ``secret``
     (private key) must not be readable by others either. The message names the file and the fix."""
     what = "private key" if secret else "file"

@@ -1,6 +1,6 @@
 """The config objects: frozen dataclasses, one per YAML section, validated by :mod:`.loader`.
 
-Defaults are the seed paper's parameters (DESIGN.md §2). The montage (which signals, their units and
+Defaults are the seed paper's parameters (docs/method.md §1–§5). The montage (which signals, their units and
 physical ranges) is data: the packaged ``default.yaml`` holds the paper's 30-signal montage and
 ``hugadb_*.yaml`` hold HuGaDB's.
 """
@@ -74,7 +74,7 @@ class SKCConfig:
 
 @dataclass(frozen=True, slots=True)
 class GVFGroup:
-    """GVFs sharing (γ, λ, α) share one eligibility trace (DESIGN.md §2).
+    """GVFs sharing (γ, λ, α) share one eligibility trace (docs/method.md §3).
 
     ``alpha`` is the step size normalised by the number of active features: the effective TOTD step is
     ``alpha / sum(active)``, so ``alpha = 0.1`` moves a prediction 10 % of the TD error per step.
@@ -153,7 +153,7 @@ class LearnerConfig:
 
 @dataclass(frozen=True, slots=True)
 class LoopConfig:
-    """The fixed-rate control loop; real-time set-up is optional and degrades (DESIGN.md §4)."""
+    """The fixed-rate control loop; real-time set-up is optional and degrades (docs/method.md §8)."""
 
     rate_hz: float = field(default=33.0, metadata={"range": (0.0, 1000.0), "open_lo": True})
     spin_s: float = field(default=0.0002, metadata={"range": (0.0, 0.01)})  # busy-wait before a deadline
@@ -196,7 +196,7 @@ def _check_tls_file(value: str, key: str, *, secret: bool = False) -> None:
 
 @dataclass(frozen=True, slots=True)
 class ZenohTLSConfig:
-    """Zenoh TLS (issue 6 item 5): ``ca`` empty means plain TCP. PEM files, absolute paths, checked
+    """Zenoh TLS (docs/security.md): ``ca`` empty means plain TCP. PEM files, absolute paths, checked
     at load time (exist, readable, writable by nobody else; ``key`` not world-readable).
 
     ``cert``/``key`` are this daemon's identity, used when listening and when connecting. ``mtls``
@@ -307,7 +307,7 @@ class TrainingConfig:
 
 @dataclass(frozen=True, slots=True)
 class DecisionConfig:
-    """Terrain gate (issue 4): switch after ``switch_ticks`` confident ticks, then dwell; manual overrides."""
+    """Terrain gate (:mod:`exo_daemon.decision.gate`): switch after ``switch_ticks`` confident ticks, then dwell; manual overrides."""
 
     confidence_threshold: float = field(default=0.6, metadata={"range": (0.0, 1.0)})
     switch_ticks: int = field(default=5, metadata={"range": (1, 100_000)})
@@ -345,7 +345,7 @@ class FaultRecovery:
 
 @dataclass(frozen=True, slots=True)
 class SafetyConfig:
-    """Named fault checks (DESIGN.md §4, SafetyManager/ErrorManager); any fault publishes ``safe_mode``.
+    """Named fault checks (docs/method.md §8, as opensourceleg's SafetyManager); any fault publishes ``safe_mode``.
 
     ``safe_mode`` empty means the first of ``terrains``. Rate checks count events over ``rate_window_s``
     and fault when the count exceeds their ``max_*``. ``stuck_s`` 0 turns the stuck-value check off.

@@ -1,7 +1,7 @@
 """The daemon's edge: clocks and the fixed-rate loop, sd_notify/watchdog, checkpoints, real-time set-up.
 
 Everything with clocks, sockets, files and scheduler calls lives here, outside the pure core
-(DESIGN.md §6).
+(docs/method.md §7).
 """
 
 from .checkpoint import CheckpointError, CheckpointStore, LoadResult

@@ -11,7 +11,7 @@ config-mismatched, writable by group or others or owned by another user, or whos
 object this format writes (not an object, keys missing, wrong types, another montage), and names why:
 each refusal is a :class:`CheckpointRefused` with a short ``code`` (:data:`REFUSAL_CODES`), reported in
 :attr:`LoadResult.reasons` as ``"<file>: [<code>] <detail>"``. Nothing in loading raises to the caller. Saving does file I/O and fsyncs: call it off the control tick (a writer
-thread), DESIGN.md §4 (logging in the loop stalls it).
+thread): logging in the loop stalls it (docs/method.md §8).
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """Clocks for the control loop: the real monotonic clock and a virtual one for replay/evaluation.
 
-DESIGN.md §4 (loop timing): deadlines are absolute times on the *monotonic* clock, never wall time.
+docs/method.md §8 (loop timing): deadlines are absolute times on the *monotonic* clock, never wall time.
 The same loop code runs with :class:`RealClock` on the device and :class:`VirtualClock` in replay and
-evaluation (DESIGN.md §6), where time advances instantly and the run is exactly reproducible.
+evaluation (docs/method.md §7), where time advances instantly and the run is exactly reproducible.
 """
 
 from __future__ import annotations

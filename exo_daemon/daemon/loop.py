@@ -1,6 +1,6 @@
 """Fixed-rate control loop on absolute deadlines, with timing statistics.
 
-DESIGN.md §4 (opensourceleg ``SoftRealtimeLoop``, Epically Powerful ``TimedLoopC``): tick *k* is
+docs/method.md §8 (opensourceleg ``SoftRealtimeLoop``, Epically Powerful ``TimedLoopC``): tick *k* is
 scheduled at ``t0 + k·period`` (deadline += period, computed without accumulating rounding error), never
 ``sleep(period − work)``, which drifts. A tick that overruns its period is counted as late; when whole
 periods are lost the loop skips them (counted as misses) instead of bursting to catch up. Mean, std and

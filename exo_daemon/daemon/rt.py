@@ -1,16 +1,16 @@
 """Optional real-time set-up of the control loop: CPU affinity, SCHED_FIFO, a frozen GC heap.
 
-DESIGN.md §4: ``SCHED_FIFO`` fails with EPERM on kernels with RT group scheduling (or without
+docs/method.md §8: ``SCHED_FIFO`` fails with EPERM on kernels with RT group scheduling (or without
 CAP_SYS_NICE / RLIMIT_RTPRIO), so every step is optional and degrades with one log line, never an
 exception. ``gc.freeze()`` after start-up moves the long-lived objects out of the collector's reach so
-its pauses stay short (DESIGN.md §4, allocation and the garbage collector). :func:`single_threaded_math`
+its pauses stay short (docs/method.md §8, allocation and the garbage collector). :func:`single_threaded_math`
 gives torch and every BLAS library one thread.
 
 Affinity and scheduling policy are per thread on Linux: both apply to the calling thread, and threads it
 starts later inherit them. ``isolate=True`` (call it from the loop thread once the CAN notifier, the Zenoh
 runtime and the checkpoint writer are running) also moves every other thread of the process to the
 process's remaining CPUs, so none of them waits behind the loop on its core: the Zenoh sender in
-particular then puts the mode on the wire while the loop goes on to learn (issue 4, end-to-end latency).
+particular then puts the mode on the wire while the loop goes on to learn (end-to-end latency: docs/protocol.md "Measured").
 """
 
 from __future__ import annotations

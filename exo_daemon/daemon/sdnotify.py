@@ -1,6 +1,6 @@
 """A dependency-free client of systemd's notify socket (``sd_notify(3)``) and a loop-driven watchdog.
 
-DESIGN.md §4 (systemd): ``Type=notify``; ``READY=1`` once the bus is open and the model loaded;
+docs/method.md §8 (systemd): ``Type=notify``; ``READY=1`` once the bus is open and the model loaded;
 ``WATCHDOG=1`` sent from the control loop itself and only while it is healthy — a thread that pings
 regardless defeats the watchdog. Without ``$NOTIFY_SOCKET`` every call is a no-op; a send that fails is
 counted, never raised into the loop.

@@ -1,6 +1,6 @@
-"""The daemon: one 33 Hz loop joining ingest → pipeline → decision → Zenoh, then learning (issue 4).
+"""The daemon: one 33 Hz loop joining ingest → pipeline → decision → Zenoh, then learning.
 
-Per tick (DESIGN.md §4, §6): take the CAN sample set (plus any Zenoh label), run the pure pipeline,
+Per tick (docs/method.md §7, §8): take the CAN sample set (plus any Zenoh label), run the pure pipeline,
 decide (safety first, then the confidence gate), publish, and only then learn: the GVFs' TOTD step
 every tick, and the policy from a label in what is left of the period. Checkpoints are snapshotted in the loop and written by a writer thread; systemd is
 told READY once the bus is open and the model loaded, and WATCHDOG only while the loop is healthy.

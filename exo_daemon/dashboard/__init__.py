@@ -5,7 +5,7 @@ signals, loop timing, faults and learning progress, and whether the daemon's liv
 ``--seconds N`` / ``--once`` print one plain-text frame and exit (for scripts and tests); otherwise the
 screen is redrawn with ANSI escapes until Ctrl-C. ``--web`` serves the same view as a live page instead
 (:mod:`exo_daemon.dashboard.web`). The session connects only where told, with multicast scouting off
-(DESIGN.md §3). Frames are rendered by the pure :func:`render`. Samples whose encoding is not the one
+(docs/method.md §9). Frames are rendered by the pure :func:`render`. Samples whose encoding is not the one
 docs/protocol.md gives for their key are refused and counted, like undecodable ones.
 """
 

@@ -1,4 +1,4 @@
-"""Decision and safety (issue 4): confidence gate with hysteresis, manual override, named fault checks.
+"""Decision and safety: confidence gate with hysteresis, manual override, named fault checks.
 
 ``Decider(config).decide(tick_time, sample_set, result, LoopFacts(...)) -> Decision`` once per tick.
 """

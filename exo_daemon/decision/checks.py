@@ -1,4 +1,4 @@
-"""The named fault checks: one small class per reason code (DESIGN.md §4, SafetyManager / ErrorManager).
+"""The named fault checks: one small class per reason code (docs/method.md §8).
 
 A check is called once per tick with the tick time, the sample set, the pipeline's result (``None`` if the
 pipeline produced none) and the loop's own facts. It returns ``None`` when healthy, else a short detail
@@ -87,7 +87,7 @@ class ChannelMissing(_ChannelCheck):
 class ChannelStale(_ChannelCheck):
     """Stale: no valid value within ``max_age_s`` (late), or a value bit-identical for over ``stuck_s``.
 
-    DESIGN.md §4: a stale sensor is one whose value has not changed or arrived in time. Time since the
+    docs/method.md §8: a stale sensor is one whose value has not changed or arrived in time. Time since the
     last change comes from the sample set's ``unchanged_s`` when ingest provides it, else it is tracked here.
     """
 

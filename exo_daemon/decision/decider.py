@@ -1,4 +1,4 @@
-"""The decision of one tick: safety first, then the manual override, then the gated policy (issue 4).
+"""The decision of one tick: safety first, then the manual override, then the gated policy.
 
 Precedence, highest first:
 

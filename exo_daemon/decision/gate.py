@@ -1,4 +1,4 @@
-"""The confidence gate: terrain switching with hysteresis and a manual override (issue 4).
+"""The confidence gate: terrain switching with hysteresis and a manual override.
 
 Policy: a tick is *confident* when the policy's top probability reaches ``confidence_threshold``. The mode
 switches to a new terrain after ``switch_ticks`` consecutive confident ticks naming that same terrain,

@@ -1,4 +1,4 @@
-"""The safety monitor: runs every named check each tick and latches faults until clear (issue 4).
+"""The safety monitor: runs every named check each tick and latches faults until clear.
 
 A fault is active from the first tick its check fires (same tick: no delay) until it has been clear for
 its recovery time (``safety.recovery_s``, or its entry in ``safety.recovery``). Every fault latches this

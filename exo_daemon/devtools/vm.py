@@ -1,6 +1,6 @@
 """Run the ``vcan``-marked tests inside a throwaway virtme-ng VM that has real SocketCAN.
 
-This machine's kernel is built without CAN (DESIGN.md §3): ``AF_CAN`` fails and ``ip link add ... type
+This machine's kernel is built without CAN (docs/method.md §10): ``AF_CAN`` fails and ``ip link add ... type
 vcan`` fails. Debian's ``linux-image-amd64`` ships ``vcan.ko`` and ``can-raw.ko``; ``vng`` boots that
 kernel on the host's own root filesystem (read-only) with the host's Python and venv, under software
 emulation (``--disable-kvm``: a KVM guest hangs here). Inside, vcan0 is brought up and

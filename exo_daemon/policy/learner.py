@@ -178,7 +178,7 @@ class ContinualLearner:
     def _check_loaded(
         self, d: ArrayDict, meta: tuple[int, int, int, int], floats: list[Any], exp_avg_sq: NDArray[Any]
     ) -> None:
-        """Values a later step would crash on (issue 6 fuzzing: a label of 2**63 - 1 in the recent window
+        """Values a later step would crash on (the checkpoint fuzz tests found it: a label of 2**63 - 1 in the recent window
         raised IndexError in every learning step after the restore) raise ValueError here instead."""
         updates, pos, count, adam_steps = meta
         n_r = self.cfg.batch_recent

@@ -1,9 +1,9 @@
-"""The three terrain policy nets of the seed paper (§Methods "Policy Network", Fig. 1c; DESIGN.md §2).
+"""The three terrain policy nets of the seed paper (§Methods "Policy Network", Fig. 1c; docs/method.md §4).
 
 - ``control``: actual signals only → encoder → head → logits (the paper's control "Policy Net").
 - ``input_gvf``: concat(signals, GVF predictions) → encoder → head → logits.
 - ``latent_gvf``: signals → encoder → concat(encoding, predictions) → head → logits (the deployed net).
-- ``multiscale_gvf`` (not in the paper; issue 5 item 5): concat(signals, predictions) → encoder → head, fed
+- ``multiscale_gvf`` (not in the paper; docs/results/README.md, "The fourth net"): concat(signals, predictions) → encoder → head, fed
   GVFs at several timescales (``gvf.groups``, e.g. γ = 0.5 / 0.8 / 0.94 / 0.98): a prediction at one γ is
   a discounted average of the signal's next ~1/(1−γ) ticks, so several of them give the net where the
   signal is heading over 1–50 ticks, not just ~17. It needs at least two groups (see docs/results/).
@@ -14,7 +14,7 @@
 
 Layer sizes. The paper gives no numbers, only "a series of decreasing-size encoding layers" that compress
 the input into a latent code (after Sherstan et al. 2020), so ``PolicyConfig.encoder`` must strictly
-decrease. The default ``encoder = (64, 32)``, ``head = (32,)`` is the 30-64-32-7 MLP that DESIGN.md §3
+decrease. The default ``encoder = (64, 32)``, ``head = (32,)`` is the 30-64-32-7 MLP that docs/method.md §4
 timed: a first layer about twice the 30-signal input gives room to mix EMG, insole and goniometer
 channels, the 32-wide code is the compressed latent that the 30 predictions join in ``latent_gvf``
 (so predictions are about half of the head's input rather than swamped by it), and one 32-wide head

@@ -1,4 +1,4 @@
-"""Reservoir replay buffer for CLEAR-style continual learning (Rolnick et al. 2019; DESIGN.md §2).
+"""Reservoir replay buffer for CLEAR-style continual learning (Rolnick et al. 2019; docs/method.md §5).
 
 CLEAR fills its buffer by reservoir sampling so that it always holds a uniform sample of everything seen
 so far, old terrains as well as new ones. This is Vitter's Algorithm R: the first ``capacity`` samples

@@ -1,1 +1,1 @@
-"""Reliability (issue 6): the fault-matrix report (:mod:`.report`) and the soak benchmark (:mod:`.soak`)."""
+"""Reliability (docs/reliability.md): the fault-matrix report (:mod:`.report`) and the soak benchmark (:mod:`.soak`)."""

@@ -1,4 +1,4 @@
-"""A busy loop for the soak's "other core kept busy" (issue 6 item 4); no heavy imports (spawned child)."""
+"""A busy loop for the soak's "other core kept busy" (docs/reliability.md); no heavy imports (spawned child)."""
 
 from __future__ import annotations
 

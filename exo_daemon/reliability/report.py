@@ -1,4 +1,4 @@
-"""docs/reliability.md from the fault-matrix tests' own results (and a soak's JSON), issue 6 items 1 and 4.
+"""docs/reliability.md from the fault-matrix tests' own results (and a soak's JSON).
 
 ``python -m exo_daemon.reliability.report`` runs ``pytest tests/reliability`` (rows to
 ``build/reliability/matrix.json``), the vcan-marked cases inside the VM when this kernel has no vcan,

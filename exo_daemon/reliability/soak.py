@@ -1,4 +1,4 @@
-"""``exo-daemon soak --minutes N [--json PATH]``: the long real-time run (issue 6 item 4).
+"""``exo-daemon soak --minutes N [--json PATH]``: the long real-time run (docs/reliability.md, "Soak").
 
 The demo's assembly (:class:`~exo_daemon.daemon.demo.SimRig`: firmware_sim on a python-can virtual bus →
 the daemon's real 33 Hz loop with learning on every tick → Zenoh on loopback) plus checkpoints written by

@@ -1,4 +1,4 @@
-"""The Zenoh link (issue 4, item 3): outputs, labels in, queryables and liveliness; see docs/protocol.md."""
+"""The Zenoh link: outputs, labels in, queryables and liveliness; see docs/protocol.md."""
 
 from .protocol import ProtocolError
 from .publisher import ZenohOutputs

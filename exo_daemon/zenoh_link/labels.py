@@ -1,7 +1,7 @@
 """Labels from Zenoh peers: validated, rate-limited, held in a bounded queue until the loop polls them.
 
-The user's manual selections are the learner's labels (DESIGN.md §1); a peer flooding the key must
-neither grow memory nor starve the loop (DESIGN.md §4, bounded hand-offs). Time comes in as an argument,
+The user's manual selections are the learner's labels (docs/method.md §5); a peer flooding the key must
+neither grow memory nor starve the loop (docs/method.md §8, bounded hand-offs). Time comes in as an argument,
 so the logic is deterministic; :class:`LabelInbox` is safe to feed from Zenoh's callback threads.
 """
 

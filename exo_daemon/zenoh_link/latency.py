@@ -3,7 +3,7 @@
 The publisher is the real :class:`ZenohOutputs` (REAL_TIME, express, DROP); the subscriber is
 :mod:`.probe` in another process. Each mode message carries its send time (``t_ns``, CLOCK_MONOTONIC,
 system-wide on Linux); latency = probe receive time − ``t_ns``. Publishing follows absolute deadlines
-(DESIGN.md §4, loop timing) at the control rate.
+(docs/method.md §8, loop timing) at the control rate.
 """
 
 from __future__ import annotations

@@ -77,7 +77,7 @@ class PredictionsMessage:
     """``<prefix>/gvf/predictions``: GVF predictions (groups × signals, group-major) and actual signals.
 
     Both arrays are in normalised state units ([0, 1]); predictions are already scaled by (1 − γ)
-    (DESIGN.md §2) so they compare directly with ``actual``. NaN in ``actual`` means "no valid value".
+    (docs/method.md §3) so they compare directly with ``actual``. NaN in ``actual`` means "no valid value".
     """
 
     predictions: NDArray[np.float32]  # shape (groups, signals)

@@ -1,4 +1,4 @@
-"""The daemon's side of the Zenoh link (issue 4 item 3; DESIGN.md §4 "Zenoh").
+"""The daemon's side of the Zenoh link (docs/protocol.md; docs/method.md §9).
 
 Publishes mode / probs / predictions / status, holds the liveliness token ``<prefix>/alive``, answers
 ``<prefix>/query/{info,config,health}`` and takes labels from ``<prefix>/terrain/label``.

@@ -1,5 +1,5 @@
 """Zenoh TLS / mutual TLS and access control from the YAML ``zenoh.tls`` / ``zenoh.acl`` sections
-(issue 6 item 5; docs/security.md).
+(docs/security.md).
 
 Pure mapping from the validated config to eclipse-zenoh 1.x settings: ``transport/link/tls`` and
 ``access_control``. The ACL is default-deny and names each flow the daemon needs (docs/protocol.md):

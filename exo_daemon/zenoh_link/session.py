@@ -1,4 +1,4 @@
-"""The Zenoh session from the YAML ``zenoh`` section (DESIGN.md §3: multicast scouting off by default).
+"""The Zenoh session from the YAML ``zenoh`` section (docs/method.md §9: multicast scouting off by default).
 
 Only the endpoints the config names are used: an empty ``listen`` list means the session listens
 nowhere (Zenoh's own default would listen on every interface), and without multicast scouting peers

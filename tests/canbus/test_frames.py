@@ -1,4 +1,4 @@
-"""DBC round trip, checksum/counter detection, bus load (issue 3 item 1)."""
+"""DBC round trip, checksum/counter detection, bus load (docs/method.md §9)."""
 
 from __future__ import annotations
 

@@ -83,7 +83,7 @@ def test_daemon_unit_contract() -> None:
         "AF_INET6",
         "AF_UNIX",
     }
-    assert "MemoryDenyWriteExecute" not in s  # breaks libffi callbacks (DESIGN.md §4)
+    assert "MemoryDenyWriteExecute" not in s  # breaks libffi callbacks (docs/method.md §8)
     assert s["ExecStart"][0].split()[1:] == ["run", "--config", "/etc/exo-daemon/config.yaml"]
     for key in ("NoNewPrivileges", "ProtectHome", "PrivateTmp"):
         assert s[key] == ["yes"], key

@@ -1,5 +1,5 @@
 """The daemon service end to end in lockstep: simulated nodes → CAN frames → ingest → pipeline →
-decision → outputs, on a virtual clock (issue 4: safety in the same tick, learning, checkpoints)."""
+decision → outputs, on a virtual clock: safety in the same tick, learning, checkpoints."""
 
 from __future__ import annotations
 

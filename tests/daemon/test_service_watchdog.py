@@ -1,5 +1,5 @@
 """The real daemon under a real notify socket: READY once started, WATCHDOG=1 from its own loop while it
-runs, and no more pings once the loop hangs (issue 4 item 6; DESIGN.md §4)."""
+runs, and no more pings once the loop hangs (docs/method.md §8)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """Every fault code: it fires in the same tick, the safe mode is published, and it clears only after its
-recovery time (issue 4; DESIGN.md §4)."""
+recovery time (docs/method.md §8)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """The confidence gate: n consecutive confident ticks, minimum dwell, no chattering; manual override and
-its hold; manual selections versus safety (issue 4)."""
+its hold; manual selections versus safety."""
 
 from __future__ import annotations
 

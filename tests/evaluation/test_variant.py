@@ -1,4 +1,4 @@
-"""The 4th row: the multiscale_gvf net under its own config, next to the paper's nets (issue 5 item 5)."""
+"""The 4th row: the multiscale_gvf net under its own config, next to the paper's nets (docs/results/README.md, "The fourth net")."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Shared Hypothesis settings of the fuzz tests (issue 6 item 2): 10 000 examples each, reproducible.
+"""Shared Hypothesis settings of the fuzz tests: 10 000 examples each, reproducible.
 
 ``derandomize`` makes every run draw the same examples (CI failures reproduce locally); ``database=None``
 keeps Hypothesis from writing ``.hypothesis/`` into the working tree. No deadline: the 2-core CI machine

@@ -1,4 +1,4 @@
-"""Fuzz the checkpoint loader (issue 6 item 2): the bytes of a real checkpoint file, and the arrays dict.
+"""Fuzz the checkpoint loader: the bytes of a real checkpoint file, and the arrays dict.
 
 1. ``CheckpointStore.load_latest`` on a mutated newest file (truncation, byte flips, header edits,
    a forged header length, random bytes, meta edits re-signed with a valid hash) next to a good previous

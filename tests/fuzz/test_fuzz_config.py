@@ -1,4 +1,4 @@
-"""Fuzz the config loader (issue 6 item 2): mutated mappings and arbitrary YAML text.
+"""Fuzz the config loader: mutated mappings and arbitrary YAML text.
 
 Every outcome is either a valid :class:`Config` or a :class:`ConfigError` naming a key path — never
 another exception. A config that loads has only finite numbers and survives the round trip through

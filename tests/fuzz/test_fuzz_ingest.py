@@ -1,4 +1,4 @@
-"""Fuzz the CAN frame decoder and ingest (issue 6 item 2): ``FrameCodec.check/decode``, ``IngestCore``.
+"""Fuzz the CAN frame decoder and ingest: ``FrameCodec.check/decode``, ``IngestCore``.
 
 Frames are arbitrary (any id, length, flags, timestamp order) or valid frames of the packaged DBC with
 mutated payloads — some with the checksum recomputed, so the decoder itself is reached with every bit

@@ -1,4 +1,4 @@
-"""Fuzz the Zenoh label input (issue 6 item 2): ``decode_label`` and ``LabelInbox.offer``.
+"""Fuzz the Zenoh label input: ``decode_label`` and ``LabelInbox.offer``.
 
 Any payload a peer can put on ``<prefix>/terrain/label`` either decodes to a valid terrain index that
 matches what was sent, or raises :class:`ProtocolError` (decoder) / is counted as rejected (inbox).

@@ -65,7 +65,7 @@ def test_missing_values_hold_the_last_state_instead_of_poisoning_it() -> None:
 
 
 def test_infer_leaves_the_gvf_weights_alone_until_learn_gvfs() -> None:
-    """The decision is made on V' with the weights so far; the TOTD step comes after (issue 4 item 1)."""
+    """The decision is made on V' with the weights so far; the TOTD step comes after (docs/method.md §3)."""
     config = config_from_dict(SMALL)
     pipe = Pipeline(config)
     sets, _ = synthetic_stream(config, 40, seed=3)

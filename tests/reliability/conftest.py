@@ -1,4 +1,4 @@
-"""Fault-matrix plumbing: each case records one row; the session writes them all as JSON (issue 6 item 1).
+"""Fault-matrix plumbing: each case records one row; the session writes them all as JSON (docs/reliability.md).
 
 A row's ``passed`` is the test's own outcome. The JSON lands in the session's base temp dir, in
 ``$EXO_MATRIX_JSON`` when set, and next to ``--junitxml`` when given (how the vcan VM hands its rows

@@ -1,4 +1,4 @@
-"""The process the kill-and-restart test SIGKILLs (issue 6 item 3): a real daemon with CAN input and labels.
+"""The process the kill-and-restart test SIGKILLs: a real daemon with CAN input and labels.
 
 ``run STATE RUN``: one daemon run — firmware_sim nodes on a python-can ``virtual`` bus in this process
 (labels every tick, as demo.py wires them), ``CanIngest``, the real ``Daemon`` loop at 33 Hz with its

@@ -1,4 +1,4 @@
-"""Kill and restart (issue 6 item 3): >= 50 SIGKILLs of a running daemon, each followed by a restart.
+"""Kill and restart (docs/reliability.md): >= 50 SIGKILLs of a running daemon, each followed by a restart.
 
 Each run is ``restart_driver.py`` (a real daemon: CAN input from firmware_sim with labels every tick,
 learning, checkpoints every 1 s). Most runs are forked by a zygote process that has torch imported

@@ -1,5 +1,5 @@
 """The ``zenoh.tls`` / ``zenoh.acl`` config sections, their mapping onto Zenoh's settings, and the
-refusal of config and TLS files with unsafe permissions (issue 6 item 5)."""
+refusal of config and TLS files with unsafe permissions (docs/security.md)."""
 
 from __future__ import annotations
 

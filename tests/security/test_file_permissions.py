@@ -1,5 +1,5 @@
 """Checkpoints others could have altered are refused with the reason and the fix; a trusted one is
-restored (issue 6 item 5). The config-file side lives in test_config_security.py."""
+restored (docs/security.md). The config-file side lives in test_config_security.py."""
 
 from __future__ import annotations
 

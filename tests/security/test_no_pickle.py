@@ -1,4 +1,4 @@
-"""No pickle anywhere (issue 6 item 5): no source file in the package, its tools or its tests
+"""No pickle anywhere (docs/security.md): no source file in the package, its tools or its tests
 imports pickle or calls a loader that unpickles. Checkpoints are safetensors + JSON."""
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """The unit's hardening stays as tight as docs/security.md quotes: ``systemd-analyze security
---offline`` scores no worse than the quoted figures, and the settings added for issue 6 item 5 stay."""
+--offline`` scores no worse than the quoted figures, and the settings docs/security.md lists stay."""
 
 from __future__ import annotations
 

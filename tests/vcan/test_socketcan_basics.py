@@ -1,4 +1,4 @@
-"""python-can's socketcan interface on a real vcan0 (DESIGN.md §3, §4 python-can lessons).
+"""python-can's socketcan interface on a real vcan0 (docs/method.md §10; §9, python-can).
 
 Runs where vcan0 is usable, otherwise inside the test VM (tests/vcan/test_vcan_in_vm.py). No timing
 assertions: receive timeouts only bound a hang; the wall-clock check separates epoch from monotonic.

@@ -1,4 +1,4 @@
-"""Host side: run every vcan test of tests/ inside one throwaway VM (DESIGN.md §3; tests/conftest.py).
+"""Host side: run every vcan test of tests/ inside one throwaway VM (docs/method.md §10; tests/conftest.py).
 
 Fails — never skips — when the VM cannot boot, a vcan test fails, or none ran; in CI a skipped vcan
 test fails too. When this session can reach vcan0 itself the vcan tests run here and this one passes

@@ -1,4 +1,4 @@
-"""Two real Zenoh sessions on loopback for the whole package (multicast scouting off, DESIGN.md §3):
+"""Two real Zenoh sessions on loopback for the whole package (multicast scouting off, docs/method.md §9):
 ``daemon`` listens on a free 127.0.0.1 port, ``peer`` connects to it. Tests use distinct key prefixes."""
 
 from __future__ import annotations
