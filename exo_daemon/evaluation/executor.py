@@ -10,7 +10,8 @@ Two executors behind one function, :func:`run_tasks`:
 Every task is ``fn(task, shared)``: ``shared`` is data every task reads (the label-free stages' output
 of every participant). It crosses to each worker once, not once per task: the local pool hands it to
 each worker at start-up; Dask scatters it to every worker (``broadcast=True``). A task that raises is
-reported by its index with the error, and the others go on.
+reported by its index with the error, and the others go on. Results come back to the caller, which
+writes any files (so workers on other machines need no shared file system).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import multiprocessing as mp
 import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
 from typing import Any, TypeVar
 
 from tqdm import tqdm
@@ -117,3 +119,10 @@ def _run_dask(fn: Callable[[T, Any], R], tasks: Sequence[T], shared: Any, addres
                 failed[i] = _error(err)
             bar.update(1)
     return done, failed
+
+
+def write_participant(out: str | Path, participant: str, seed: int, text: str) -> None:
+    """``out/participants/<participant>_seed<seed>.json`` (written by the caller as results arrive)."""
+    path = Path(out) / "participants" / f"{participant}_seed{seed}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text, encoding="utf-8")

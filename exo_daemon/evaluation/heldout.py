@@ -32,7 +32,7 @@ from exo_daemon.config.loader import from_mapping
 from exo_daemon.training import SensedRecording, sense_participant
 
 from . import protocols, sources, stats
-from .executor import run_tasks
+from .executor import run_tasks, write_participant
 from .report import to_json
 from .runner import with_seed
 
@@ -78,7 +78,7 @@ def sense_task(task: HeldoutTask, _shared: Any = None) -> SensedRecording:
 
 
 def run_heldout_task(task: HeldoutTask, sensed: Sensed | None = None) -> str:
-    """Stage 2: one task; its result as JSON text (also written to ``participants/``)."""
+    """Stage 2: one task; its result as JSON text."""
     config = with_seed(from_mapping(Config, task.config), task.seed, prototypes=False)
     got = dict(sensed or {})
     missing = [p for p in task.sensed_participants() if p not in got]
@@ -97,11 +97,7 @@ def run_heldout_task(task: HeldoutTask, sensed: Sensed | None = None) -> str:
         result = protocols.run_frozen(config, load_model(task.init), got[task.participant], task.nets)
     else:
         raise ValueError(f"unknown held-out protocol {task.protocol!r}")
-    text = to_json(result)
-    path = Path(task.out) / "participants" / f"{task.participant}_seed{task.seed}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text, encoding="utf-8")
-    return text
+    return to_json(result)
 
 
 def run_heldout(
@@ -121,6 +117,8 @@ def run_heldout(
         sensed = {stage1[i].participant: rec for i, rec in done.items()}
         failures.update({f"sense_{stage1[i].participant}": why for i, why in failed.items()})
     done, failed = run_tasks(run_heldout_task, tasks, sensed or None, jobs, scheduler, desc="participants")
+    for i, text in done.items():
+        write_participant(tasks[i].out, tasks[i].participant, tasks[i].seed, text)
     failures.update({f"{tasks[i].participant}_seed{tasks[i].seed}": why for i, why in failed.items()})
     return [json.loads(done[i]) for i in sorted(done)], failures
 

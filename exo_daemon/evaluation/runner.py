@@ -5,7 +5,7 @@ the nets listed train side by side on the same GVF predictions; every tick is de
 before that tick's label is learned (test-then-train). At the end, each final int8 net decides every
 tick of the recording again (end-of-training accuracy, paper §Results). Participants (× seeds) are
 independent tasks for :func:`.executor.run_tasks` (local worker processes or a Dask scheduler); a task
-returns its scores as JSON text and writes ``participants/<id>_seed<k>.json``.
+returns its scores as JSON text, written to ``participants/<id>_seed<k>.json`` as it arrives.
 
 Nets of :data:`.variant.VARIANT_NETS` run in a second pipeline under the variant config (their own GVF
 timescales), on the same ticks; the GVF scores and figures come from the dataset config's pipeline.
@@ -30,7 +30,7 @@ from exo_daemon.config.loader import from_mapping
 from exo_daemon.pipeline import Pipeline
 
 from . import sources
-from .executor import run_tasks
+from .executor import run_tasks, write_participant
 from .scoring import ParticipantResult, StreamRecord, score_stream
 from .variant import VARIANT_NETS
 
@@ -142,7 +142,7 @@ class Task:
 
 
 def run_task(task: Task, _shared: Any = None) -> str:
-    """Stream, score and save one participant × seed; returns the result as JSON text."""
+    """Stream and score one participant × seed; returns the result as JSON text."""
     from .report import to_json
 
     config = from_mapping(Config, task.config)
@@ -159,11 +159,7 @@ def run_task(task: Task, _shared: Any = None) -> str:
         disable=None,
     ) as bar:
         result = score_stream(stream(config, ticks, task.nets, task.seed, bar.update, variant))
-    text = to_json(result.to_dict())
-    path = Path(task.out) / "participants" / f"{task.participant}_seed{task.seed}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text, encoding="utf-8")
-    return text
+    return to_json(result.to_dict())
 
 
 def run_all(
@@ -179,6 +175,8 @@ def run_all(
         done, failed = run_tasks(run_task, tasks, None, jobs, scheduler, desc="participants")
     finally:
         torch.set_num_threads(threads)
+    for i, text in done.items():
+        write_participant(tasks[i].out, tasks[i].participant, tasks[i].seed, text)
     failures = {f"{tasks[i].participant}_seed{tasks[i].seed}": why for i, why in failed.items()}
     results = [ParticipantResult.from_dict(json.loads(done[i])) for i in sorted(done)]
     return results, failures
