@@ -1,4 +1,4 @@
-"""``firmware-sim convert hugadb IN_DIR --out OUT_DIR [--montage full|acc_emg]`` (issue 3 item 5).
+"""``firmware-sim convert hugadb IN_DIR --out OUT_DIR [--montage full|acc_emg]`` (docs/datasets.md).
 
 ``--format csv-dataset`` writes a csv dataset folder instead (:mod:`firmware_sim.convert_csv`,
 docs/datasets.md).

@@ -1,4 +1,4 @@
-"""HuGaDB v1 ``various`` recordings → daemon montages at the loop rate (issue 3 item 5, issue 5).
+"""HuGaDB v1 ``various`` recordings → daemon montages at the loop rate (docs/datasets.md).
 
 HuGaDB (Chereshnev & Kertész-Farkas, AIST 2017): six lower-limb IMUs (acc ±2 g, gyro ±2000 °/s, int16)
 and two thigh EMG channels (uint8) at about 58.8 Hz, one activity label per row. This reader turns one

@@ -1,4 +1,4 @@
-"""``exo-daemon eval``: evaluate the policy nets on recorded or simulated participants (issue 5).
+"""``exo-daemon eval``: evaluate the policy nets on recorded or simulated participants (docs/results/README.md).
 
     exo-daemon eval --dataset synthetic|hugadb|logs|csv --data DIR --out DIR [--montage full|acc_emg]
                     [--participants 01 02 ...] [--nets control,input_gvf,latent_gvf,multiscale_gvf]

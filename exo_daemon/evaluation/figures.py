@@ -1,4 +1,4 @@
-"""PNG figures of an evaluation (issue 5 §4), matplotlib with the headless Agg backend.
+"""PNG figures of an evaluation, matplotlib with the headless Agg backend.
 
 - ``convergence.png``: prequential accuracy against steps per net, mean ± sd over participants
   (paper Fig. 2);

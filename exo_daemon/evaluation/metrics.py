@@ -1,4 +1,4 @@
-"""Scores of one participant's stream (issue 5 §2); pure NumPy, deterministic.
+"""Scores of one participant's stream (docs/method.md §6); pure NumPy, deterministic.
 
 Label arrays use ``-1`` for an unlabeled tick (no manual mode selection yet); such ticks are not scored.
 Accuracies are fractions in [0, 1]; a quantity with nothing to score is NaN.
@@ -97,7 +97,7 @@ def discounted_return(cumulants: ArrayLike, gamma: float) -> FloatArray:
     """The true return a GVF predicts, ``G_t = Z_{t+1} + γ G_{t+1}``, computed backwards, ``G_{T-1} = 0``.
 
     ``cumulants`` is ``[T]`` or ``[T, n]``. The recursion runs as one IIR filter over the time-reversed
-    signal (DESIGN.md §2: V estimates the discounted sum of the cumulant following each state).
+    signal (docs/method.md §3: V estimates the discounted sum of the cumulant following each state).
     """
     if not 0.0 <= gamma < 1.0:
         raise ValueError(f"gamma must be in [0, 1); got {gamma}")
@@ -124,7 +124,7 @@ def gvf_nrmse(
     """Normalized RMSE of each GVF against the true return of its cumulant, computed offline.
 
     ``predictions[t, i]`` is GVF i's prediction in signal units, ``(1−γ)V(S_t)``; it is compared with
-    ``(1−γ)G_t`` (DESIGN.md §2). The RMSE is divided by the standard deviation of ``(1−γ)G``: 0 is
+    ``(1−γ)G_t`` (docs/method.md §3). The RMSE is divided by the standard deviation of ``(1−γ)G``: 0 is
     perfect, 1 is no better than predicting the mean. Ticks near the end, whose return the recording
     truncates, are left out (:func:`scored_span`). NaN where the return is (nearly) constant or nothing
     is scored.

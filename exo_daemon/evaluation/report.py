@@ -1,4 +1,4 @@
-"""Participants' results → ``report.json`` (issue 5 §4 schema) and ``report.md`` (paper Table 1 layout).
+"""Participants' results → ``report.json`` and ``report.md`` (paper Table 1 layout).
 
 Each participant counts once: with several seeds its numbers are first averaged over the seeds. Means
 and standard deviations (sample sd, ddof = 1) are across participants; a terrain a participant never

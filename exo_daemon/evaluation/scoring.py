@@ -1,4 +1,4 @@
-"""One participant's stream → its scores (issue 5 §2). Pure: arrays in, a JSON-ready result out.
+"""One participant's stream → its scores (docs/method.md §6). Pure: arrays in, a JSON-ready result out.
 
 The runner records, per tick, the labels, the normalized state, the GVF predictions and each net's
 decisions (int8 and float, made before learning on the tick), plus the final int8 net's decisions over
@@ -145,7 +145,7 @@ def _trace(rec: StreamRecord) -> GVFTrace | None:
 
 
 def score_stream(rec: StreamRecord) -> ParticipantResult:
-    """Every metric of issue 5 §2 for one participant's stream."""
+    """Every metric of :mod:`.metrics` for one participant's stream."""
     n_gvfs = rec.predictions.shape[1]
     cumulants = rec.states[:, np.arange(n_gvfs) % rec.states.shape[1]]
     nrmse = metrics.gvf_nrmse(rec.predictions, cumulants, rec.gammas)

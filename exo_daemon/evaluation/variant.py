@@ -1,4 +1,4 @@
-"""The 4th row of the evaluation: the ``multiscale_gvf`` net under its own config (issue 5 item 5).
+"""The 4th row of the evaluation: the ``multiscale_gvf`` net under its own config (docs/results/README.md, "The fourth net").
 
 The paper's three nets run with the dataset's config (the paper's parameters). The variant differs in
 config as well as in net (several GVF timescales), so it runs in a pipeline of its own on the same
