@@ -1,31 +1,26 @@
 """Run an int8 policy net: the integer forward pass (docs/method.md §4; built by :mod:`.quantize`).
 
-The arithmetic, for one sample. An input segment (signals, predictions) with column steps ``s_j`` and
-code offset ``k`` is coded as
+For one sample. An input segment (signals, predictions) with column steps ``s_j`` and code offset ``k``:
 
     c_j = clamp(⌊x_j / s_j + k + ½⌋, 0, 255),    q_j = c_j − 128 (int8),    x_j ≈ s_j·(c_j − k).
 
-Each layer ``l`` holds int8 weights ``Wq`` and int32 biases ``Bq`` on the codes ``c`` of its input (the
-segment's codes, or the previous layer's; the predictions' codes join where the net joins them):
+Each layer holds int8 weights ``Wq`` and int32 biases ``Bq`` on the codes ``c`` of its input (a segment's,
+or the previous layer's; the predictions' codes join where the net joins them):
 
-    acc_i = Σ_j Wq_ij·c_j + Bq_i = Σ_j Wq_ij·q_j + (Bq_i + 128·Σ_j Wq_ij)    (int32),
+    acc_i = Σ_j Wq_ij·c_j + Bq_i = Σ_j Wq_ij·q_j + (Bq_i + 128·Σ_j Wq_ij)    (int32),  z_i ≈ a_i·acc_i.
 
-whose real value is ``z_i ≈ a_i·acc_i``. A hidden layer requantizes with a fixed-point multiplier ``M_i``
-and one shift ``sh`` per layer; the clamp at code 0 (real 0) is the ReLU:
+A hidden layer requantizes with a fixed-point multiplier ``M_i`` and one shift ``sh``; the clamp at code
+0 (real 0) is the ReLU; the last layer gives float32 logits:
 
-    c'_i = clamp(⌊(acc_i·M_i + 2^(sh−1)) / 2^sh⌋, 0, 255).
+    c'_i = clamp(⌊(acc_i·M_i + 2^(sh−1)) / 2^sh⌋, 0, 255),    logit_i = float32(acc_i)·a_i.
 
-The last layer's logits are ``float32(acc_i)·a_i``.
-
-Fast path. NumPy has no int8 × int8 → int32 kernel, so :meth:`Int8Policy.logits` carries these same
-integers in float64 registers, where BLAS sums them exactly: per hidden layer, one product of the row
-``[1, c]`` with ``F = [(Bq·M + 2^(sh−1)); Wqᵀ·M] / 2^sh``, then ``floor`` and the clamp. Every partial sum
-is a multiple of ``2^−sh`` below ``(Σ_j |Wq_ij|·255 + |Bq_i|)·M_i + 2^(sh−1) < 2^53`` (checked when a net
-is loaded), so nothing is rounded. :meth:`Int8Policy.logits_batch` runs the literal int8/int32 scheme
-above; a test checks both agree bit for bit.
-
-An ``Int8Policy`` is immutable once built (its arrays are read-only), so the daemon swaps in a new one by
-reference; the single-sample scratch rows are its one mutable part: call :meth:`logits` from one thread.
+Fast path. NumPy has no int8 × int8 → int32 kernel, so :meth:`Int8Policy.logits` carries the same
+integers in float64 registers, where BLAS sums them exactly: per hidden layer, the row ``[1, c]`` times
+``F = [(Bq·M + 2^(sh−1)); Wqᵀ·M] / 2^sh``, then ``floor`` and the clamp. Every partial sum is a multiple of
+``2^−sh`` below ``(Σ_j |Wq_ij|·255 + |Bq_i|)·M_i + 2^(sh−1) < 2^53`` (checked when a net is loaded), so
+nothing rounds. :meth:`Int8Policy.logits_batch` runs the literal int8/int32 scheme; a test checks that
+both agree bit for bit. An ``Int8Policy`` is immutable (read-only arrays): the daemon swaps in a new one
+by reference. Its single-sample scratch rows are its one mutable part: call :meth:`logits` from one thread.
 """
 
 from __future__ import annotations
@@ -175,13 +170,7 @@ class Int8Policy:
         self, signals: NDArray[np.floating], predictions: NDArray[np.floating]
     ) -> tuple[list[NDArray[np.int8]], NDArray[np.int32]]:
         """The literal int8/int32 scheme on N samples: each layer's int8 input and the last accumulator."""
-        sig, pred = np.asarray(signals, dtype=np.float64), np.asarray(predictions, dtype=np.float64)
-        build.check_rows("signals", sig, self.n_signals, batch=True)
-        build.check_rows("predictions", pred, self.n_predictions, batch=True)
-        if sig.shape[0] != pred.shape[0] or not (np.isfinite(sig).all() and np.isfinite(pred).all()):
-            raise ValueError(
-                f"need finite signals and predictions of one N; got N {len(sig)} and {len(pred)}"
-            )
+        sig, pred = build.finite_rows(signals, predictions, self.n_signals, self.n_predictions)
         a, n_layers = self._arrays, len(self._layers) + 1
         q_sig, q_pred = ((build.input_codes(v, inv, int(half)) - 128).astype(np.int8)
                          for v, (inv, half, _, _) in ((sig, self._s), (pred, self._p)))  # fmt: skip

@@ -1,26 +1,22 @@
 """Build an int8 net from a float policy net: calibration, scales, rounding (docs/method.md §4).
 
-:mod:`.int8` states the arithmetic the built net runs; this module chooses its numbers, on calibration
-rows (the replay buffer):
+:mod:`.int8` states the arithmetic the built net runs; this module chooses its numbers on calibration
+rows (the replay buffer). Input column ``j`` of a segment (signals, predictions) has the step
+``s_j = 1.2·max(pos_j / (255 − k), neg_j / k)`` over its calibration range ``[−neg_j, pos_j]`` (20 %
+headroom), the segment one code offset ``k``: 0 for non-negative data, else just enough codes below zero
+for its most negative column. Post-ReLU channel ``i`` has ``t_i = 1.2·max(z_i) / 255`` and offset 0 (a
+channel silent on every row borrows its layer's largest step). Then, per layer:
 
-- input grids: column ``j`` of a segment (signals, predictions) has the step
-  ``s_j = 1.2·max(pos_j / (255 − k), neg_j / k)`` (20 % headroom over its calibration range
-  ``[−neg_j, pos_j]``), the segment one code offset ``k``: 0 for non-negative data, else just enough
-  codes below zero for its most negative column. Post-ReLU channel ``i``: ``t_i = 1.2·max(z_i) / 255``,
-  offset 0 (a channel silent on every row borrows its layer's largest step);
-- weights, per output channel once the input steps are folded in:
-  ``a_i = max_j |W_ij·s_j| / 127``, ``Wq_ij = rint(W_ij·s_j / a_i)``;
-- biases, corrected on the data (Nagel et al. 2019, "Data-free quantization", empirical form): with
-  ``x̄`` the float net's mean input to the layer and ``c̄`` the int8 chain's own mean input codes,
-  ``Bq_i = rint((W_i·x̄ + b_i) / a_i − Σ_j Wq_ij·c̄_j)``, so the mean rounding error of the weights, the
-  offsets and the earlier layers leaves each pre-activation;
-- requantization: ``M_i / 2^sh ≈ a_i / t_i``, ``M_i < 2^22``, one shift ``sh ≤ 40`` per layer. With
-  ``|Bq| ≤ 2^30`` that keeps ``|acc·M| + 2^(sh−1) < 2^53``: :mod:`.int8`'s float64 registers are exact by
-  construction (and checked when a net is loaded).
+    a_i = max_j |W_ij·s_j| / 127,    Wq_ij = rint(W_ij·s_j / a_i),
+    Bq_i = rint((W_i·x̄ + b_i) / a_i − Σ_j Wq_ij·c̄_j),    M_i / 2^sh ≈ a_i / t_i,
 
-What each choice buys, and what was measured and dropped (GPTQ rounding), is in docs/method.md §4.
-A build keeps its :class:`Calibration`, so :func:`quantize` re-quantizes new weights of the same net with
-no pass over data (the learner's frequent rebuilds).
+with ``x̄`` the float net's mean input to the layer and ``c̄`` the int8 chain's own mean input codes: the
+bias correction of Nagel et al. 2019 ("Data-free quantization", empirical form), which takes the mean
+rounding error of weights, offsets and earlier layers out of each pre-activation. ``M_i < 2^22`` and one
+shift ``sh ≤ 40`` per layer; with ``|Bq| ≤ 2^30`` that keeps ``|acc·M| + 2^(sh−1) < 2^53``, so the float64
+registers of :mod:`.int8` are exact by construction. What each choice buys, and GPTQ rounding (measured,
+dropped): docs/method.md §4. A build keeps its :class:`Calibration`, so :func:`quantize` re-quantizes new
+weights of the same net with no pass over data (the learner's frequent rebuilds).
 """
 
 from __future__ import annotations
@@ -36,6 +32,7 @@ from .nets import NET_KINDS, PolicyNet, prediction_layer
 
 ArrayDict = dict[str, NDArray[Any]]
 FloatArray = NDArray[np.float64]
+F = FloatArray  # short, for signatures
 CODES, QMAX, M_BITS = 255, 127, 22  # codes c in 0..255 (int8 q = c − 128); weights ±127; M < 2**22
 EXACT, HEADROOM, BIAS_LIMIT = 2**53, 1.2, 2**30  # float64 holds every integer below EXACT
 
@@ -60,6 +57,18 @@ def check_rows(name: str, a: NDArray[Any], n: int, batch: bool) -> None:
         raise ValueError(f"{name} must have shape {f'[N, {n}]' if batch else f'[{n}]'}; got {a.shape}")
 
 
+def finite_rows(
+    signals: NDArray[Any], predictions: NDArray[Any], n_s: int, n_p: int, what: str = "", min_n: int = 0
+) -> tuple[FloatArray, FloatArray]:
+    """Both as float64 ``[N, n_s]`` and ``[N, n_p]`` of one ``N >= min_n``, finite; else ValueError."""
+    sig, pred = np.asarray(signals, dtype=np.float64), np.asarray(predictions, dtype=np.float64)
+    check_rows(f"{what}signals", sig, n_s, batch=True)
+    check_rows(f"{what}predictions", pred, n_p, batch=True)
+    if not min_n <= len(sig) == len(pred) or not (np.isfinite(sig).all() and np.isfinite(pred).all()):
+        raise ValueError(f"need N >= {min_n} finite {what}rows of both; got {len(sig)} and {len(pred)}")
+    return sig, pred
+
+
 def input_codes(x: FloatArray, inv_step: FloatArray, k: int) -> FloatArray:
     """``c = clamp(⌊x·(1/s) + (k + ½)⌋, 0, 255)``, in this order of float operations (both int8 paths)."""
     return np.clip(np.floor(x * inv_step + (k + 0.5)), 0, CODES)
@@ -76,13 +85,8 @@ def input_grid(x: FloatArray) -> tuple[int, FloatArray]:
 
 
 def _layer(
-    w: FloatArray,
-    b: FloatArray,
-    step: FloatArray,
-    x_mean: FloatArray,
-    c_mean: FloatArray,
-    out: FloatArray | None,
-) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.int64], int]:
+    w: F, b: F, step: F, x_mean: F, c_mean: F, out: F | None
+) -> tuple[F, F, F, NDArray[np.int64], int]:
     """``(Wq, Bq, a, M, sh)`` of one layer (``Wq``, ``Bq`` as floats; ``M``, ``sh`` only for a hidden
     layer, whose output steps are ``out``)."""
     w_eff = w * step
@@ -107,11 +111,7 @@ def calibrate(
     net: PolicyNet, signals: NDArray[np.floating], predictions: NDArray[np.floating]
 ) -> Calibration:
     """Measure ``net``'s grids and mean inputs on rows ``[N, n_signals]`` and ``[N, n_predictions]``."""
-    sig, pred = np.asarray(signals, dtype=np.float64), np.asarray(predictions, dtype=np.float64)
-    check_rows("calib_signals", sig, net.n_signals, batch=True)
-    check_rows("calib_predictions", pred, net.n_predictions, batch=True)
-    if len(sig) < 1 or len(sig) != len(pred) or not (np.isfinite(sig).all() and np.isfinite(pred).all()):
-        raise ValueError(f"need N >= 1 finite calibration rows of both; got {len(sig)} and {len(pred)}")
+    sig, pred = finite_rows(signals, predictions, net.n_signals, net.n_predictions, "calib_", min_n=1)
     (s_k, s_step), (p_k, p_step) = input_grid(sig), input_grid(pred) if net.n_predictions else (0, np.ones(0))
     pc, xf, xc = input_codes(pred, 1.0 / p_step, p_k), sig, input_codes(sig, 1.0 / s_step, s_k)
     step, join, layers, hidden, means, codes = s_step, prediction_layer(net), _weights(net), [], [], []
