@@ -7,7 +7,9 @@ rebuild must equal a quantizer written here from the equations of :mod:`exo_daem
 
 from __future__ import annotations
 
+import contextlib
 import copy
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -98,6 +100,22 @@ def test_default_requantization_keeps_the_deployed_net_in_step_with_the_float_ne
     assert unit.version == unit.learner.updates // every
 
 
+@contextlib.contextmanager
+def _moved_weights(net: PolicyNet, by: float, seed: int) -> Iterator[None]:
+    """Every weight moved by about ``by`` (relative), as learning would, and restored afterwards."""
+    saved = [m.weight.detach().clone() for m in net.linear_layers()]
+    gen = torch.Generator().manual_seed(seed)
+    try:
+        with torch.no_grad():
+            for m in net.linear_layers():
+                m.weight.mul_(1.0 + by * torch.randn(m.weight.shape, generator=gen))
+        yield
+    finally:
+        with torch.no_grad():
+            for m, w in zip(net.linear_layers(), saved, strict=True):
+                m.weight.copy_(w)
+
+
 def _reference(
     net: PolicyNet, calibrated: PolicyNet, rows: tuple[Any, Any], built: Int8Policy
 ) -> dict[str, Any]:
@@ -139,22 +157,13 @@ def test_requantized_equals_the_equations_on_new_weights(trained: dict) -> None:
     rows = (unit.learner.buffer.signals, unit.learner.buffer.predictions)
     net, calibrated = unit.net, copy.deepcopy(unit.net)
     q = Int8Policy.from_float(net, *rows)
-    saved = [m.weight.detach().clone() for m in net.linear_layers()]
-    try:
-        gen = torch.Generator().manual_seed(1)
-        with torch.no_grad():  # as if learning had moved every weight by ~20 %
-            for m in net.linear_layers():
-                m.weight.mul_(1.0 + 0.2 * torch.randn(m.weight.shape, generator=gen))
+    with _moved_weights(net, 0.2, seed=1):
         got, want = q.requantized(net).state_arrays(), _reference(net, calibrated, rows, q)
         for k, v in want.items():
             diff = np.abs(got[k].astype(np.float64) - v)
             # a value on a .5 boundary may round either way by float order: rarely, by one
             assert diff.max() <= 1 and (diff == 0).mean() > 0.99, (k, diff.max(), (diff == 0).mean())
         assert (got["layer0/weight_q"] != np.asarray(q.state_arrays()["layer0/weight_q"])).any()
-    finally:
-        with torch.no_grad():
-            for m, w in zip(net.linear_layers(), saved, strict=True):
-                m.weight.copy_(w)
 
 
 def test_requantized_follows_new_weights(trained: dict) -> None:
@@ -163,12 +172,7 @@ def test_requantized_follows_new_weights(trained: dict) -> None:
     net = unit.net
     q = Int8Policy.from_float(net, buf.signals, buf.predictions)
     s, p = trained["states"], trained["preds"]
-    saved = [m.weight.detach().clone() for m in net.linear_layers()]
-    try:
-        gen = torch.Generator().manual_seed(0)
-        with torch.no_grad():  # as if learning had moved every weight by ~50 %
-            for m in net.linear_layers():
-                m.weight.mul_(1.0 + 0.5 * torch.randn(m.weight.shape, generator=gen))
+    with _moved_weights(net, 0.5, seed=0):
         fl = torch_logits(net, s, p)
         stale = float((q.logits_batch(s, p).argmax(1) == fl.argmax(1)).mean())
         fresh = q.requantized(net)
@@ -184,10 +188,6 @@ def test_requantized_follows_new_weights(trained: dict) -> None:
         assert err_fresh < 0.5 * err_stale, (err_fresh, err_stale)  # the rebuild tracks the new weights
         one = fresh.logits(s[0].astype(np.float64), p[0].astype(np.float64))
         np.testing.assert_array_equal(one, fresh.logits_batch(s[:1], p[:1])[0])
-    finally:
-        with torch.no_grad():
-            for m, w in zip(net.linear_layers(), saved, strict=True):
-                m.weight.copy_(w)
 
 
 def test_requantized_needs_a_calibrated_build_of_the_same_net(trained: dict) -> None:
