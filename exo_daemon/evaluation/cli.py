@@ -307,7 +307,7 @@ def _run_heldout(
         args.montage or "full", args.scenario, args.init or "", args.lopo_pool,
     )  # fmt: skip
     started, commit = time.monotonic(), _git_commit()
-    results, failures = run_heldout(tasks, min(args.jobs, len(tasks)), args.scheduler)
+    results, failures, stage_wall = run_heldout(tasks, min(args.jobs, len(tasks)), args.scheduler)
     for key, why in failures.items():
         print(f"exo-daemon eval: participant {key} failed: {why}", file=sys.stderr)
     if not results:
@@ -317,6 +317,7 @@ def _run_heldout(
         "config_digest": digest(config), "montage": config.montage.name, "data": data or None,
         "scenario": args.scenario if args.dataset == "synthetic" else None, "init": args.init,
         "failures": failures, "jobs": min(args.jobs, len(tasks)), "scheduler": args.scheduler,
+        "stage_wall_s": stage_wall,
         "code_commit": commit,
         "wall_s": round(time.monotonic() - started, 1),
     }  # fmt: skip

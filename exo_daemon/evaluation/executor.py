@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from functools import partial
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -71,54 +72,39 @@ def run_tasks(
         bar.close()
 
 
-def _run_here(fn: Callable[[T, Any], R], tasks: Sequence[T], shared: Any, bar: tqdm) -> Results:
+def _collect(finished: Iterable[tuple[int, Callable[[], Any]]], bar: tqdm) -> Results:
+    """Each finished task's ``(index, result getter)`` as it comes: results and errors by index."""
     done: dict[int, Any] = {}
     failed: dict[int, str] = {}
-    for i, task in enumerate(tasks):
+    for i, result in finished:
         try:
-            done[i] = fn(task, shared)
+            done[i] = result()
         except Exception as err:  # one task's failure is reported; the rest go on
             failed[i] = _error(err)
         bar.update(1)
     return done, failed
 
 
+def _run_here(fn: Callable[[T, Any], R], tasks: Sequence[T], shared: Any, bar: tqdm) -> Results:
+    return _collect(((i, partial(fn, task, shared)) for i, task in enumerate(tasks)), bar)
+
+
 def _run_local(fn: Callable[[T, Any], R], tasks: Sequence[T], shared: Any, jobs: int, bar: tqdm) -> Results:
-    done: dict[int, Any] = {}
-    failed: dict[int, str] = {}
     ctx = mp.get_context("spawn")
     with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker, initargs=(shared,)) as pool:
         futures = {pool.submit(_call, fn, task): i for i, task in enumerate(tasks)}
-        for fut in as_completed(futures):
-            i = futures[fut]
-            try:
-                done[i] = fut.result()
-            except Exception as err:
-                failed[i] = _error(err)
-            bar.update(1)
-    return done, failed
+        return _collect(((futures[f], f.result) for f in as_completed(futures)), bar)
 
 
 def _run_dask(fn: Callable[[T, Any], R], tasks: Sequence[T], shared: Any, address: str, bar: tqdm) -> Results:
-    try:
-        from distributed import Client
-        from distributed import as_completed as dask_completed
-    except ImportError as err:  # pragma: no cover - a dependency of the package
-        raise RuntimeError("--scheduler needs the 'distributed' package (pip install distributed)") from err
-    done: dict[int, Any] = {}
-    failed: dict[int, str] = {}
+    from distributed import Client
+    from distributed import as_completed as dask_completed
+
     with Client(address, timeout="30s") as client:
         data = client.scatter(shared, broadcast=True) if shared is not None else None
         futures = [client.submit(fn, task, data, pure=False) for task in tasks]
         index = {f.key: i for i, f in enumerate(futures)}
-        for fut in dask_completed(futures):
-            i = index[fut.key]
-            try:
-                done[i] = fut.result()
-            except Exception as err:
-                failed[i] = _error(err)
-            bar.update(1)
-    return done, failed
+        return _collect(((index[f.key], f.result) for f in dask_completed(futures)), bar)
 
 
 def write_participant(out: str | Path, participant: str, seed: int, text: str) -> None:

@@ -7,7 +7,9 @@ scheduler with ``--scheduler``):
    (:func:`exo_daemon.training.sense_participant`; lopo and frozen);
 2. one task per participant × seed, deciding from those arrays (split streams its recording itself: its
    policy learns as it goes). The seed repeats the policy's training (net initialization, shuffling,
-   replay), not the label-free stages. The baselines do not depend on it and run in the seed-0 task.
+   replay), not the label-free stages. The baselines do not depend on it and run in the seed-0 task;
+   so does lopo's ``adapted`` pass (test-then-train from seed 0's model: the costliest part of a task,
+   a full learning pass over the recording).
 
 Each task writes ``participants/<id>_seed<k>.json``. The report holds, per net, ``heldout`` (and
 ``adapted`` for lopo) accuracy and balanced accuracy as mean, sd and per participant (seeds averaged
@@ -20,6 +22,7 @@ the paper's Kruskal-Wallis across its three nets, labelled "as the paper".
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -87,7 +90,8 @@ def run_heldout_task(task: HeldoutTask, sensed: Sensed | None = None) -> str:
     if task.protocol == "lopo":
         result = protocols.run_lopo(
             config, got[task.participant], [got[q] for q in task.others], task.nets, task.seed,
-            config.training, adapted=task.source(config, task.participant), baselines=task.seed == 0,
+            config.training, adapted=task.source(config, task.participant) if task.seed == 0 else None,
+            baselines=task.seed == 0,
         )  # fmt: skip
     elif task.protocol == "split":
         result = protocols.run_split(config, task.source(config, task.participant), task.nets, task.seed)
@@ -102,9 +106,12 @@ def run_heldout_task(task: HeldoutTask, sensed: Sensed | None = None) -> str:
 
 def run_heldout(
     tasks: Sequence[HeldoutTask], jobs: int, scheduler: str | None = None
-) -> tuple[list[dict[str, Any]], dict[str, str]]:
-    """Both stages; results in task order, failures by ``<participant>_seed<k>`` (or ``sense_<id>``)."""
+) -> tuple[list[dict[str, Any]], dict[str, str], dict[str, float]]:
+    """Both stages; results in task order, failures by ``<participant>_seed<k>`` (or ``sense_<id>``),
+    and each stage's wall time in seconds."""
     failures: dict[str, str] = {}
+    wall: dict[str, float] = {}
+    t0 = time.monotonic()
     first = {p: t for t in tasks for p in t.sensed_participants()}
     stage1 = [
         HeldoutTask("sense", first[p].config, first[p].dataset, first[p].data, p, (), 0, (), first[p].out,
@@ -116,11 +123,14 @@ def run_heldout(
         done, failed = run_tasks(sense_task, stage1, None, jobs, scheduler, desc="label-free stages")
         sensed = {stage1[i].participant: rec for i, rec in done.items()}
         failures.update({f"sense_{stage1[i].participant}": why for i, why in failed.items()})
+    wall["label_free_stages"] = round(time.monotonic() - t0, 1)
+    t0 = time.monotonic()
     done, failed = run_tasks(run_heldout_task, tasks, sensed or None, jobs, scheduler, desc="participants")
     for i, text in done.items():
         write_participant(tasks[i].out, tasks[i].participant, tasks[i].seed, text)
     failures.update({f"{tasks[i].participant}_seed{tasks[i].seed}": why for i, why in failed.items()})
-    return [json.loads(done[i]) for i in sorted(done)], failures
+    wall["participant_tasks"] = round(time.monotonic() - t0, 1)
+    return [json.loads(done[i]) for i in sorted(done)], failures, wall
 
 
 def make_heldout_tasks(

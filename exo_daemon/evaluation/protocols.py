@@ -22,6 +22,7 @@ votes are scored raw and after the daemon's confidence gate (:func:`.gating.gate
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -188,9 +189,14 @@ def run_lopo(
 ) -> dict[str, Any]:
     """One lopo fold: train on ``train_recs``, decide ``test`` held out; ``adapted``: the test recording's
     ticks, run test-then-train by the deployed net from the trained model. ``baselines``: also the
-    majority and LDA rows (they do not depend on ``seed``)."""
+    majority and LDA rows (they do not depend on ``seed``). ``timing_s`` holds each part's seconds."""
+    clock = time.perf_counter
+    timing: dict[str, float] = {}
+    t0 = clock()
     pipe = Pipeline(config, nets=tuple(nets))
     train(config, train_recs, pipe, opts, seed)
+    timing["train"] = clock() - t0
+    t0 = clock()
     y, k = test.labels, len(config.terrains)
     probs, fp32 = frozen_decisions(pipe, test)
     out: dict[str, Any] = {
@@ -200,6 +206,8 @@ def run_lopo(
         "n_steps": int(y.size),
     }
     out["nets"] = {n: net_entry(probs[n], y, config, fp32=fp32[n]) for n in nets}
+    timing["decide"] = clock() - t0
+    t0 = clock()
     if adapted is not None:  # the deployed net only: a test-then-train pass per net would triple the time
         again = Pipeline(config, nets=(pipe.deployed,))
         again.load_state_arrays(start_arrays(pipe.state_arrays()))
@@ -207,6 +215,8 @@ def run_lopo(
         entry = out["nets"][pipe.deployed]
         entry["adapted"] = scores(live.argmax(axis=1).astype(np.int64), y, k)
         entry["adapted_gate"] = gate_scores(live, y, config)
+        timing["adapted"] = clock() - t0
+    t0 = clock()
     if baselines:
         train_states = [r.states for r in train_recs]
         train_labels = [r.labels for r in train_recs]
@@ -217,6 +227,8 @@ def run_lopo(
                 lda_votes(train_states, train_labels, test.states, config.policy.windows), y, k
             ),
         }
+        timing["baselines"] = clock() - t0
+    out["timing_s"] = {key: round(v, 1) for key, v in timing.items()}
     return out
 
 
