@@ -132,10 +132,10 @@ class LearnerConfig:
     """CLEAR-style continual learning (Rolnick et al. 2019): recent + reservoir-replayed samples.
 
     ``requantize_every`` / ``calibration_samples``: the deployed int8 net is rebuilt from the float net
-    every ``requantize_every`` Adam updates (most rebuilds reuse the last calibration, about 1 ms; every
-    16th recalibrates on ``calibration_samples`` replay rows, about 3-5 ms for the whole 1000-row buffer).
-    Measured on the paper scenario (participant 1, ticks 2000-4000; 2 loaded cores), int8 vs float top-1
-    agreement: every 100 → 89.7 %, 20 → 94.1 %, 10 → 97.0 %, 5 → 98.4 %, 4 → 98.35 %, 2 → 99.25 %,
+    every ``requantize_every`` Adam updates (most rebuilds reuse the last calibration: about 0.8 ms on the
+    deployed ``windowed_latent_gvf`` net; every 16th recalibrates on ``calibration_samples`` replay rows:
+    about 8 ms; docs/method.md §4). Measured with the paper's Latent-GVF net on the paper scenario
+    (participant 1, ticks 2000-4000; 2 loaded cores), int8 vs float top-1 agreement: every 100 → 89.7 %, 20 → 94.1 %, 10 → 97.0 %, 5 → 98.4 %, 4 → 98.35 %, 2 → 99.25 %,
     1 → 99.6 % (same with 512 calibration rows at 2): the gap
     is staleness, as the net keeps learning. 2 keeps agreement above 98.5 % for about 25 ms of CPU a
     second (~2.5 % of a core). A smaller calibration set saturates more held-out samples (fresh agreement
