@@ -48,7 +48,7 @@ gvf:
   dtype: float32          # weights and traces; float64 is the exact reference (twice the time)
 policy:
   net: windowed_latent_gvf  # the deployed net (docs/method.md §4); the paper's: control | input_gvf | latent_gvf
-  windows: [10, 33, 66]   # ticks (300 ms, 1 s, 2 s) of the windowed features (docs/method.md §4)
+  windows: [3, 10, 33, 66]  # ticks (90 ms, 300 ms, 1 s, 2 s) of the windowed features (docs/method.md §4)
   init: ""                # a model from `exo-daemon train` (docs/models.md); empty: start untrained
   encoder: [64, 32]       # decreasing-size encoding layers
   head: [32]

@@ -109,7 +109,7 @@ class PolicyConfig:
     encoder: tuple[int, ...] = field(default=(64, 32), metadata={"min_len": 1})
     head: tuple[int, ...] = (32,)
     seed: int = field(default=0, metadata={"range": (0, None)})
-    windows: tuple[int, ...] = field(default=(10, 33, 66), metadata={"min_len": 1})
+    windows: tuple[int, ...] = field(default=(3, 10, 33, 66), metadata={"min_len": 1})
     init: str = ""
     init_allow_simulated: bool = False
 
