@@ -30,6 +30,8 @@ T = TypeVar("T")
 R = TypeVar("R")
 Results = tuple[dict[int, Any], dict[int, str]]
 
+Report = Callable[[int, Any], None]
+_FAILED = object()  # what a failed task reports
 _SHARED: Any = None  # a local worker's copy of ``shared`` (set by _init_worker)
 
 
@@ -56,23 +58,31 @@ def run_tasks(
     jobs: int = 1,
     scheduler: str | None = None,
     desc: str = "tasks",
+    on_result: Callable[[int, Any], None] | None = None,
 ) -> Results:
     """Run ``fn(task, shared)`` for every task; ``({index: result}, {index: error})``.
 
     ``fn`` must be importable by name (a module-level function) so that workers can run it.
+    ``on_result(index, result)`` runs here, in the caller's process, as each result arrives.
     """
     bar = tqdm(total=len(tasks), desc=desc, unit="task", file=sys.stderr, disable=None)
+
+    def finished(i: int, result: Any) -> None:
+        bar.update(1)
+        if on_result is not None and result is not _FAILED:
+            on_result(i, result)
+
     try:
         if scheduler:
-            return _run_dask(fn, tasks, shared, scheduler, bar)
+            return _run_dask(fn, tasks, shared, scheduler, finished)
         if jobs <= 1 or len(tasks) <= 1:
-            return _run_here(fn, tasks, shared, bar)
-        return _run_local(fn, tasks, shared, min(jobs, len(tasks)), bar)
+            return _run_here(fn, tasks, shared, finished)
+        return _run_local(fn, tasks, shared, min(jobs, len(tasks)), finished)
     finally:
         bar.close()
 
 
-def _collect(finished: Iterable[tuple[int, Callable[[], Any]]], bar: tqdm) -> Results:
+def _collect(finished: Iterable[tuple[int, Callable[[], Any]]], report: Report) -> Results:
     """Each finished task's ``(index, result getter)`` as it comes: results and errors by index."""
     done: dict[int, Any] = {}
     failed: dict[int, str] = {}
@@ -81,22 +91,26 @@ def _collect(finished: Iterable[tuple[int, Callable[[], Any]]], bar: tqdm) -> Re
             done[i] = result()
         except Exception as err:  # one task's failure is reported; the rest go on
             failed[i] = _error(err)
-        bar.update(1)
+        report(i, done.get(i, _FAILED))
     return done, failed
 
 
-def _run_here(fn: Callable[[T, Any], R], tasks: Sequence[T], shared: Any, bar: tqdm) -> Results:
-    return _collect(((i, partial(fn, task, shared)) for i, task in enumerate(tasks)), bar)
+def _run_here(fn: Callable[[T, Any], R], tasks: Sequence[T], shared: Any, report: Report) -> Results:
+    return _collect(((i, partial(fn, task, shared)) for i, task in enumerate(tasks)), report)
 
 
-def _run_local(fn: Callable[[T, Any], R], tasks: Sequence[T], shared: Any, jobs: int, bar: tqdm) -> Results:
+def _run_local(
+    fn: Callable[[T, Any], R], tasks: Sequence[T], shared: Any, jobs: int, report: Report
+) -> Results:
     ctx = mp.get_context("spawn")
     with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker, initargs=(shared,)) as pool:
         futures = {pool.submit(_call, fn, task): i for i, task in enumerate(tasks)}
-        return _collect(((futures[f], f.result) for f in as_completed(futures)), bar)
+        return _collect(((futures[f], f.result) for f in as_completed(futures)), report)
 
 
-def _run_dask(fn: Callable[[T, Any], R], tasks: Sequence[T], shared: Any, address: str, bar: tqdm) -> Results:
+def _run_dask(
+    fn: Callable[[T, Any], R], tasks: Sequence[T], shared: Any, address: str, report: Report
+) -> Results:
     from distributed import Client
     from distributed import as_completed as dask_completed
 
@@ -104,7 +118,7 @@ def _run_dask(fn: Callable[[T, Any], R], tasks: Sequence[T], shared: Any, addres
         data = client.scatter(shared, broadcast=True) if shared is not None else None
         futures = [client.submit(fn, task, data, pure=False) for task in tasks]
         index = {f.key: i for i, f in enumerate(futures)}
-        return _collect(((index[f.key], f.result) for f in dask_completed(futures)), bar)
+        return _collect(((index[f.key], f.result) for f in dask_completed(futures)), report)
 
 
 def write_participant(out: str | Path, participant: str, seed: int, text: str) -> None:

@@ -125,9 +125,13 @@ def run_heldout(
         failures.update({f"sense_{stage1[i].participant}": why for i, why in failed.items()})
     wall["label_free_stages"] = round(time.monotonic() - t0, 1)
     t0 = time.monotonic()
-    done, failed = run_tasks(run_heldout_task, tasks, sensed or None, jobs, scheduler, desc="participants")
-    for i, text in done.items():
+
+    def write(i: int, text: str) -> None:
         write_participant(tasks[i].out, tasks[i].participant, tasks[i].seed, text)
+
+    done, failed = run_tasks(
+        run_heldout_task, tasks, sensed or None, jobs, scheduler, desc="participants", on_result=write
+    )
     failures.update({f"{tasks[i].participant}_seed{tasks[i].seed}": why for i, why in failed.items()})
     wall["participant_tasks"] = round(time.monotonic() - t0, 1)
     return [json.loads(done[i]) for i in sorted(done)], failures, wall

@@ -172,11 +172,12 @@ def run_all(
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # in-process runs too: one torch thread per task, as in a worker
     try:
-        done, failed = run_tasks(run_task, tasks, None, jobs, scheduler, desc="participants")
+        done, failed = run_tasks(
+            run_task, tasks, None, jobs, scheduler, desc="participants",
+            on_result=lambda i, text: write_participant(tasks[i].out, tasks[i].participant, tasks[i].seed, text),
+        )  # fmt: skip
     finally:
         torch.set_num_threads(threads)
-    for i, text in done.items():
-        write_participant(tasks[i].out, tasks[i].participant, tasks[i].seed, text)
     failures = {f"{tasks[i].participant}_seed{tasks[i].seed}": why for i, why in failed.items()}
     results = [ParticipantResult.from_dict(json.loads(done[i])) for i in sorted(done)]
     return results, failures

@@ -37,13 +37,15 @@ def scheduler() -> Iterator[str]:
 def test_every_executor_gives_the_same_results_and_reports_the_failure(scheduler: str) -> None:
     shared = {"x": np.arange(10.0)}
     tasks = [1, 2, 3, 4, 5]
+    seen: list[dict[int, float]] = [{}, {}, {}]
     runs = [
-        run_tasks(scaled_sum, tasks, shared, jobs=1),
-        run_tasks(scaled_sum, tasks, shared, jobs=2),
-        run_tasks(scaled_sum, tasks, shared, scheduler=scheduler),
+        run_tasks(scaled_sum, tasks, shared, jobs=1, on_result=seen[0].__setitem__),
+        run_tasks(scaled_sum, tasks, shared, jobs=2, on_result=seen[1].__setitem__),
+        run_tasks(scaled_sum, tasks, shared, scheduler=scheduler, on_result=seen[2].__setitem__),
     ]
-    for done, failed in runs:
+    for (done, failed), arrived in zip(runs, seen, strict=True):
         assert done == {0: 45.0, 1: 90.0, 3: 180.0, 4: 225.0}
+        assert arrived == done  # each result handed to the caller as it came, the failure not
         assert list(failed) == [2] and "ValueError: task three is bad" in failed[2]
 
 
