@@ -7,7 +7,7 @@ Over the last ``W`` normalized states s_{t−W+1..t} of each signal (Hudgins et 
 
 The feature vector is ``[mean | sd | min | max | wl]``, each block in montage order (5·n values). Before
 ``W`` states have arrived, the window is padded with the first state, so the stream and the batch form
-agree from the first tick. :class:`WindowFeatures` is the per-tick form the daemon runs;
+agree from the first tick. :class:`WindowFeatures` is the per-tick form the daemon runs (every window from one ring);
 :func:`window_features` the batch form for offline training and evaluation; the tests check both
 against a literal loop over the window.
 """
@@ -40,42 +40,59 @@ def window_features(states: FloatArray, window: int) -> FloatArray:
 
 
 class WindowFeatures:
-    """The per-tick form: a ring of the last ``window`` states; :meth:`__call__` returns the features."""
+    """The per-tick form for one or several windows at once: the features of each window in ``windows``,
+    concatenated in that order (the batch form's ``window_features`` of each, side by side).
 
-    def __init__(self, n_signals: int, window: int) -> None:
-        if window < 1:
-            raise ValueError(f"window must be >= 1 tick, got {window}")
+    One doubled ring holds the last ``L = max(windows)`` states newest first, so they are always one
+    contiguous ``[L, n]`` slice ``v`` (row ``j`` is s_{t−j}), and the steps |s_k − s_{k−1}| beside them.
+    Every window's statistics then come from the same few passes over ``v``:
+
+        sum_W = Σ_{j<W} v_j (a cumulative sum),   min_W / max_W (cumulative minimum / maximum),
+        sd_W = sqrt((1/W) Σ_{j<W} (v_j − mean_W)²),   wl_W = Σ_{j<W−1} step_j.
+    """
+
+    def __init__(self, n_signals: int, windows: int | tuple[int, ...]) -> None:
+        ws = (windows,) if isinstance(windows, int) else tuple(windows)
+        if not ws or min(ws) < 1:
+            raise ValueError(f"every window must be >= 1 tick, got {ws}")
         self.n_signals = n_signals
-        self.window = window
-        self.size = len(STATS) * n_signals
-        self._ring = np.zeros((window, n_signals))
-        # _steps[k] = |s_k − s_{k−1}|, held in the slot of s_k: wl is their sum without the oldest's
-        self._steps = np.zeros((window, n_signals))
-        self._next = 0
+        self.windows = ws
+        self.size = len(STATS) * n_signals * len(ws)
+        self._length = max(ws)
+        w = np.array(ws)
+        self._last = w - 1  # row of v where each window ends
+        self._inv_w = (1.0 / w)[:, None]
+        self._inside = (np.arange(self._length)[None, :] < w[:, None]).astype(np.float64)  # [windows, L]
+        self._ring = np.zeros((2 * self._length, n_signals))  # slot k and k + L hold the same state
+        self._steps = np.zeros((2 * self._length, n_signals))
+        self._newest = 0
         self._filled = False
 
     def reset(self) -> None:
-        """Forget the past: the next state pads the whole window (a new recording)."""
+        """Forget the past: the next state pads every window (a new recording)."""
         self._filled = False
-        self._next = 0
+        self._newest = 0
 
     def __call__(self, state: FloatArray) -> FloatArray:
-        """Add this tick's state; the features of the window ending with it (a new array)."""
+        """Add this tick's state; the features of the windows ending with it (a new array)."""
+        L = self._length
         if not self._filled:
             self._ring[:] = state
             self._steps[:] = 0.0
             self._filled = True
-        newest = self._next
-        previous = (newest - 1) % self.window
-        np.abs(state - self._ring[previous], out=self._steps[newest])
-        self._ring[newest] = state
-        self._next = (newest + 1) % self.window  # now the oldest state's slot
-        ring, n = self._ring, self.n_signals
-        out = np.empty(self.size)
-        mean = ring.mean(axis=0)
-        out[:n] = mean
-        out[n : 2 * n] = np.sqrt(np.square(ring - mean).mean(axis=0))
-        out[2 * n : 3 * n] = ring.min(axis=0)
-        out[3 * n : 4 * n] = ring.max(axis=0)
-        out[4 * n :] = self._steps.sum(axis=0) - self._steps[self._next]
-        return out
+        previous = self._ring[self._newest]
+        i = self._newest = (self._newest - 1) % L
+        np.abs(state - previous, out=self._steps[i])
+        self._steps[i + L] = self._steps[i]
+        self._ring[i] = self._ring[i + L] = state
+        v, steps, last = self._ring[i : i + L], self._steps[i : i + L], self._last
+        mean = np.cumsum(v, axis=0)[last] * self._inv_w  # [windows, n]
+        spread = (self._inside[:, None] @ np.square(v[None] - mean[:, None]))[:, 0]  # Σ over each window
+        out = np.empty((len(last), len(STATS), self.n_signals))
+        out[:, 0] = mean
+        out[:, 1] = np.sqrt(spread * self._inv_w)
+        out[:, 2] = np.minimum.accumulate(v, axis=0)[last]
+        out[:, 3] = np.maximum.accumulate(v, axis=0)[last]
+        cum_steps = np.cumsum(steps, axis=0)
+        out[:, 4] = cum_steps[last] - steps[last]  # the oldest state's step reaches outside its window
+        return out.reshape(-1)

@@ -28,6 +28,20 @@ def test_stream_and_batch_equal_the_literal_definition(w: int) -> None:
         np.testing.assert_allclose(ring(states[t]), ref, atol=1e-12)
 
 
+@pytest.mark.parametrize("windows", [(3, 10, 33, 66), (5, 1, 2), (4, 4)])
+def test_several_windows_from_one_ring_equal_each_window_alone(windows: tuple[int, ...]) -> None:
+    rng = np.random.default_rng(len(windows))
+    states = rng.uniform(0, 1, size=(150, 4))
+    ring = WindowFeatures(4, windows)
+    assert ring.size == len(STATS) * 4 * len(windows)
+    for t in range(len(states)):
+        if t == 90:  # a new recording mid-stream: every window restarts from the next state
+            ring.reset()
+        start = 90 if t >= 90 else 0
+        ref = np.concatenate([literal(states[start:], t - start, w) for w in windows])
+        np.testing.assert_allclose(ring(states[t]), ref, atol=1e-12)
+
+
 def test_reset_starts_a_new_window() -> None:
     ring = WindowFeatures(2, 5)
     for v in np.linspace(0, 1, 7):
@@ -47,5 +61,9 @@ def test_names_follow_vector_order() -> None:
 def test_bad_window_is_refused() -> None:
     with pytest.raises(ValueError, match="window"):
         WindowFeatures(2, 0)
+    with pytest.raises(ValueError, match="window"):
+        WindowFeatures(2, (3, 0))
+    with pytest.raises(ValueError, match="window"):
+        WindowFeatures(2, ())
     with pytest.raises(ValueError, match="window"):
         window_features(np.zeros((3, 2)), 0)
