@@ -99,7 +99,8 @@ decision:                 # terrain gate (exo_daemon.decision.gate)
   switch_ticks: 5         # consecutive confident ticks of the same new terrain before switching
   min_dwell_s: 0.5        # no policy switch sooner than this after the previous switch
   manual_window_s: 0.1    # a manual selection at most this old is fresh and applies at once
-  manual_hold_s: 5.0      # ...and holds its mode this long (from the selection) against the policy
+  manual_hold_s: 2.5      # ...and holds its mode this long (from the selection) against the policy:
+                          # two repeats of the user switch's 1 s broadcast and a margin (docs/method.md §7)
 safety:                   # named fault checks (exo_daemon.decision.checks); any fault -> safe_mode
   safe_mode: ""           # a terrain name; empty: the first terrain (even_ground here)
   recovery_s: 1.0         # a fault ends once it has been clear this long...

@@ -313,7 +313,7 @@ class DecisionConfig:
     switch_ticks: int = field(default=5, metadata={"range": (1, 100_000)})
     min_dwell_s: float = field(default=0.5, metadata={"range": (0.0, 3600.0)})
     manual_window_s: float = field(default=0.1, metadata={"range": (0.0, 60.0)})  # max age of a fresh pick
-    manual_hold_s: float = field(default=5.0, metadata={"range": (0.0, 3600.0)})
+    manual_hold_s: float = field(default=2.5, metadata={"range": (0.0, 3600.0)})
 
 
 FAULT_CODES = (
