@@ -10,9 +10,13 @@ from collections.abc import Sequence
 
 def _bench(args: argparse.Namespace) -> int:
     from exo_daemon.bench import format_table, run_full_bench, write_json
-    from exo_daemon.config import default_config, load_config
+    from exo_daemon.config import ConfigError, default_config, load_config
 
-    config = load_config(args.config) if args.config else default_config()
+    try:
+        config = load_config(args.config) if args.config else default_config()
+    except ConfigError as err:
+        print(f"exo-daemon bench: {args.config}: {err}", file=sys.stderr)
+        return 2
     result = run_full_bench(config, n=args.ticks, realtime_s=args.realtime_seconds)
     print(format_table(result))
     if args.json:

@@ -149,6 +149,30 @@ def test_check_config_on_any_bytes(
     _ok_or_named(rc, capsys.readouterr().err, str(path))
 
 
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["bench", "--realtime-seconds", "0", "--ticks", "1"],
+        ["run"],
+        ["replay", "missing.blf", "--lockstep"],
+        ["eval", "--dataset", "synthetic", "--participants", "01", "--max-steps", "5", "--out", "OUT"],
+        ["train", "--dataset", "synthetic", "--participants", "01", "--out", "OUT/m.safetensors"],
+    ],
+    ids=["bench", "run", "replay", "eval", "train"],
+)
+def test_every_command_names_the_bad_key_of_its_config(
+    argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("loop:\n  rate_hz: -1\n")
+    bad.chmod(0o644)
+    argv = [a.replace("OUT", str(tmp_path / "out")) for a in argv]
+    rc = exo_main([*argv, "--config", str(bad)])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    _one_error_line(err, "loop.rate_hz")
+
+
 @CLI_FUZZ
 @given(data=YAML_BYTES, which=st.sampled_from(["--scenario", "--config"]))
 def test_firmware_sim_record_on_any_scenario_or_config_bytes(
