@@ -46,6 +46,12 @@ SRC = "/root/exo-src"
 RESULTS = "/exo-results"
 WHEELS = "/root/exo-wheels"
 VM_CONFIG = f"{SRC}/tests/systemd/vm-config.yaml"
+# The guest CPU (docs/deployment.md, "The systemd VM"): vng's default under software emulation is
+# QEMU's "max", which offers AVX and AVX2, and with them NumPy's argpartition died with SIGSEGV in the
+# daemon after a few minutes under this machine's QEMU 7.2 (the same code runs natively without
+# fault). Nehalem has everything up to SSE4.2 and POPCNT (NumPy's x86-64-v2 baseline), no AVX, so
+# every library takes its SSE code paths. The vng option comes last: QEMU keeps the last -cpu.
+QEMU_CPU = "Nehalem"
 
 
 def install_args(wheel_name: str) -> list[str]:
@@ -225,7 +231,7 @@ class SystemdVmRun:
 def run_driver_in_vm(
     repo: Path,
     *,
-    timeout_s: float = 3000.0,
+    timeout_s: float = 1800.0,
     memory: str = "2G",
     cpus: int = 2,
     keep: bool = False,
@@ -255,14 +261,12 @@ def run_driver_in_vm(
         log("installing this build in a chroot (scripts/install-service.sh)")
         with _Mounts(root):
             _run(["chroot", str(root), *args], log_to=run_dir / "install.log", env=_clean_env())
-        # VM-only fixtures (tests/systemd): /var/lib on tmpfs (9p breaks DynamicUser's state symlink on
-        # the second start) and a longer start timeout (emulated CPU). The unit is enabled, so systemd
-        # starts it at boot, before vcan0 exists.
+        # VM-only fixtures (tests/systemd): a 0700 /var/lib/private once virtme-ng's init has mounted
+        # its own 1777 tmpfs there (exo-vm-varlib.service, pulled in by the drop-in) and a longer start
+        # timeout (emulated CPU). The unit is enabled, so systemd starts it at boot, before vcan0 exists.
         fixtures = repo / "tests/systemd"
         etc = root / "etc/systemd/system"
         shutil.copy(fixtures / "exo-vm-varlib.service", etc / "exo-vm-varlib.service")
-        (etc / "sysinit.target.wants").mkdir(exist_ok=True)
-        (etc / "sysinit.target.wants/exo-vm-varlib.service").symlink_to("../exo-vm-varlib.service")
         shutil.copy(fixtures / "zz-vm-emulation.conf", etc / "exo-daemon.service.d/zz-vm-emulation.conf")
         results = root / RESULTS.lstrip("/")
         results.mkdir()
@@ -270,7 +274,7 @@ def run_driver_in_vm(
         cmd = f"{python} {SRC}/tests/systemd/vm_driver.py > {RESULTS}/driver.log 2>&1; echo $? > {RESULTS}/rc"
         argv = [
             str(vng), "-r", str(kernel), "--root", str(root), "--rw", "--systemd", "--disable-kvm",
-            "--memory", memory, "--cpus", str(cpus), "--", cmd,
+            "--memory", memory, "--cpus", str(cpus), f"--qemu-opts=-cpu {QEMU_CPU}", "--", cmd,
         ]  # fmt: skip
         env = {**os.environ, "PATH": f"{vng.parent}{os.pathsep}{os.environ.get('PATH', '')}"}
         log(f"booting systemd in the VM ({' '.join(argv[:8])} ...)")
@@ -333,7 +337,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("--keep", action="store_true", help="keep the run's root file system")
     parser.add_argument("--build-only", action="store_true", help="only build (or check) the cached root")
-    parser.add_argument("--timeout", type=float, default=3000.0)
+    parser.add_argument("--timeout", type=float, default=1800.0)
     args = parser.parse_args(argv)
     repo = Path(__file__).resolve().parents[2]
     try:

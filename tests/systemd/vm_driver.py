@@ -161,8 +161,21 @@ def send_error_frame(s: socket.socket, cls: int, crtl: int = 0) -> None:
     s.send(struct.pack("=IB3x8s", 0x20000000 | cls, 8, data))  # CAN_ERR_FLAG | class
 
 
+def varlib() -> str:
+    """Diagnostics: what PID 1 sees at /var/lib/private (mounts, mode)."""
+    return sh(
+        "stat -c '%a %U %n' /var/lib/private /var/lib/private/* 2>&1; "
+        "grep -E 'var/lib| / ' /proc/1/mountinfo; findmnt -R /var/lib -o TARGET,FSTYPE,PROPAGATION,OPTIONS",
+        check=False,
+        quiet=True,
+    )
+
+
 def main() -> None:
     RESULTS.mkdir(exist_ok=True)
+    # virtme-ng's init, which runs this driver, has made its mounts: exo-vm-varlib.service may now fix
+    # /var/lib/private, and the boot-time start of the unit, ordered after it, proceeds
+    Path("/run/exo-vm-ready").touch()
     # 1. install: the same command the host ran in a chroot (exo_daemon/devtools/systemd_vm.py), now
     # against the running systemd (daemon-reload, verify, enable)
     args = Path("/root/exo-install-args").read_text().split("\n")
@@ -209,6 +222,7 @@ def main() -> None:
         every=0.5,
     )
     step("active_after_ready", seconds_since_start=round(time.monotonic() - t, 1), **active)
+    results["varlib_after_ready"] = varlib()
 
     # 3. the nodes feed it; a subscriber receives modes and status
     listener = Listener()
@@ -256,6 +270,7 @@ def main() -> None:
         every=0.5,
     )
     killed_after = round(time.monotonic() - t, 1)
+    results["varlib_after_kill"] = varlib()
     after = wait_for(
         "active again",
         lambda: (
@@ -400,6 +415,10 @@ if __name__ == "__main__":
                 "journalctl -b --no-pager -o short-monotonic | grep -v kernel: | tail -n 120", check=False
             )
             results["systemctl_status"] = sh(f"systemctl status {UNIT} --no-pager -l", check=False)
+            results["varlib_at_failure"] = varlib()
+            # a crashed daemon: the kernel's segfault line names the library and offset
+            results["kernel_log"] = sh("dmesg | grep -v -i -E 'audit|9p' | tail -n 60", check=False)
+            results["unit_journal"] = sh(f"journalctl -u {UNIT} --no-pager -o cat | tail -n 80", check=False)
         except Exception:
             pass
         save()
