@@ -28,10 +28,15 @@ from exo_daemon.gvf import GVFBank
 from exo_daemon.policy.int8 import Int8Policy
 from exo_daemon.policy.learner import ContinualLearner
 from exo_daemon.policy.nets import NET_KINDS, WINDOWED_KINDS, PolicyNet, build_net
+from exo_daemon.policy.quantize import CalibrationRun
 from exo_daemon.sample_set import SampleSet
 from exo_daemon.state import Normalizer
 
 FloatArray = NDArray[np.float64]
+#: Rows of one calibration pass per int8 build (docs/method.md §4): about 0.85 ms on the deployed net;
+#: 1000 rows in 4 chunks, a recalibration every 11 builds. 128 halves a step but swaps in older
+#: calibrations (measured there: 97.1 % int8/float agreement against 99.1 % on one participant).
+CALIBRATION_CHUNK = 256
 
 
 def softmax(logits: NDArray[np.floating]) -> NDArray[np.float32]:
@@ -65,6 +70,7 @@ class PolicyUnit:
     learner: ContinualLearner
     int8: Int8Policy
     version: int = 0  # number of int8 builds since start
+    recalibration: CalibrationRun | None = None  # the running (or last finished) one: Pipeline.requantize
 
     @property
     def windowed(self) -> bool:
@@ -178,23 +184,33 @@ class Pipeline:
                 loss = unit_loss
         return loss
 
-    def requantize(self, name: str) -> None:
+    def requantize(self, name: str, full: bool = False) -> None:
         """Build a fresh int8 net from the float net and swap it in (atomic reference swap).
 
-        Most builds re-quantize the current weights on the last calibration (:meth:`Int8Policy.requantized`:
-        no pass over data, about a millisecond); the first build and every 16th recalibrate on up to
-        ``calibration_samples`` replay rows (:meth:`Int8Policy.from_float`, a few milliseconds), so grids
-        and bias corrections follow the stream. See ``LearnerConfig`` for the measured trade-off.
+        Every build re-quantizes the current weights (:meth:`Int8Policy.requantized`, no pass over data,
+        about a millisecond on the deployed net). Grids and bias corrections follow the stream through a
+        running :class:`CalibrationRun` on up to ``calibration_samples`` replay rows: each build advances
+        it by one step of at most :data:`CALIBRATION_CHUNK` rows of one pass, and the build where it finishes
+        quantizes on its :class:`Calibration`; the next build starts the next one (with the defaults,
+        1000 rows in chunks of 250: a recalibration every 11 builds, about 0.7 s). So no tick pays for a
+        whole pass over the rows (docs/method.md §4). A first build (``version`` 0: the first after start
+        or after training), ``full`` (a checkpoint restore) and a build without a calibration calibrate at
+        once instead (:meth:`Int8Policy.from_float`) and drop a running recalibration.
         """
-        unit = self.policies[name]
-        if unit.version % 16 == 0 or not unit.int8.can_requantize:
-            buf = unit.learner.buffer
-            n = min(len(buf), self.config.learner.calibration_samples)
-            # The reservoir already is a uniform sample of the stream; its first n rows need no extra
-            # draw, so calibrating does not disturb the learner's random sequence.
+        unit, cfg = self.policies[name], self.config.learner
+        buf = unit.learner.buffer
+        n = min(len(buf), cfg.calibration_samples)
+        # The reservoir already is a uniform sample of the stream; its first n rows need no extra
+        # draw, so calibrating does not disturb the learner's random sequence.
+        if full or unit.version == 0 or not unit.int8.can_requantize:
+            unit.recalibration = None
             unit.int8 = Int8Policy.from_float(unit.net, buf.signals[:n], buf.predictions[:n])
         else:
-            unit.int8 = unit.int8.requantized(unit.net)
+            run = unit.recalibration
+            if run is None or run.done:  # snapshots the weights, copies the rows (into the last run's)
+                rows = (buf.signals[:n], buf.predictions[:n])
+                run = unit.recalibration = CalibrationRun(unit.net, *rows, CALIBRATION_CHUNK, recycle=run)
+            unit.int8 = unit.int8.requantized(unit.net, run.advance())  # a new Calibration when it finishes
         unit.version += 1
 
     def state_arrays(self) -> dict[str, NDArray[np.generic]]:
@@ -258,7 +274,7 @@ class Pipeline:
             prefix = f"policy/{name}/"
             sub = {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
             unit.learner.load_state_arrays(sub)  # validates itself
-            self.requantize(name)
+            self.requantize(name, full=True)
             unit.version = int(versions[name][0])
         self.normalizer.last[:] = last
         self.gvfs.drop_pending()  # the restored state replaces the transition in flight

@@ -131,12 +131,14 @@ class Int8Policy:
         """True if :meth:`requantized` can rebuild from this build (it was made by :meth:`from_float`)."""
         return self._cal is not None
 
-    def requantized(self, net: PolicyNet) -> Int8Policy:
-        """``net``'s current weights on this build's grids: no pass over data, so cheap enough to follow
-        every learner update. The grids age with the rows they came from; :meth:`from_float` renews them."""
-        if self._cal is None:
+    def requantized(self, net: PolicyNet, calibration: Calibration | None = None) -> Int8Policy:
+        """``net``'s current weights on this build's grids, or on a newer ``calibration`` of the same net
+        (a finished :class:`.quantize.CalibrationRun`): no pass over data, so cheap enough to follow every
+        learner update. The grids age with the rows they came from; :meth:`from_float` renews them."""
+        cal = calibration if calibration is not None else self._cal
+        if cal is None:
             raise ValueError("this int8 policy carries no calibration (loaded from arrays): use from_float")
-        return type(self)(build.quantize(net, self._cal), self._cal)
+        return type(self)(build.quantize(net, cal), cal)
 
     def state_arrays(self) -> ArrayDict:
         """All quantized parameters and grids as plain arrays (copies; int8 weights, int32 biases)."""

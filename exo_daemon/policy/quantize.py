@@ -16,7 +16,9 @@ rounding error of weights, offsets and earlier layers out of each pre-activation
 shift ``sh ≤ 40`` per layer; with ``|Bq| ≤ 2^30`` that keeps ``|acc·M| + 2^(sh−1) < 2^53``, so the float64
 registers of :mod:`.int8` are exact by construction. What each choice buys, and GPTQ rounding (measured,
 dropped): docs/method.md §4. A build keeps its :class:`Calibration`, so :func:`quantize` re-quantizes new
-weights of the same net with no pass over data (the learner's frequent rebuilds).
+weights of the same net with no pass over data (the learner's frequent rebuilds); :class:`CalibrationRun`
+gives :func:`calibrate`'s result in bounded steps, so the rebuilds inside the real-time loop recalibrate
+without one tick paying for a whole pass over the rows.
 """
 
 from __future__ import annotations
@@ -76,7 +78,12 @@ def input_codes(x: FloatArray, inv_step: FloatArray, k: int) -> FloatArray:
 
 def input_grid(x: FloatArray) -> tuple[int, FloatArray]:
     """``(k, s)`` of one input segment from its calibration rows (module docstring)."""
-    neg, pos = np.maximum(-x.min(axis=0), 0.0), np.maximum(x.max(axis=0), 0.0)
+    return grid_of_range(x.min(axis=0), x.max(axis=0))
+
+
+def grid_of_range(lo: FloatArray, hi: FloatArray) -> tuple[int, FloatArray]:
+    """``(k, s)`` of one input segment whose columns range over ``[lo_j, hi_j]`` (module docstring)."""
+    neg, pos = np.maximum(-lo, 0.0), np.maximum(hi, 0.0)
     span = neg + pos
     frac = np.divide(neg, span, out=np.zeros_like(span), where=span > 0)
     k = min(math.ceil(float(frac.max()) * CODES) if frac.size else 0, CODES - 1)
@@ -84,15 +91,32 @@ def input_grid(x: FloatArray) -> tuple[int, FloatArray]:
     return k, np.where(step > 0, step, 1.0 / CODES)
 
 
+def _weight_codes(w: F, step: F) -> tuple[F, F]:
+    """``(Wq, a)`` of one layer on input steps ``step``: ``a_i = max_j |W_ij·s_j| / 127``,
+    ``Wq_ij = rint(W_ij·s_j / a_i)`` (``Wq`` as floats)."""
+    w_eff = w * step
+    scale = np.abs(w_eff).max(axis=1) / QMAX
+    scale[scale == 0] = 1.0 / QMAX
+    return np.rint(w_eff / scale[:, None]), scale
+
+
+def _hidden_step(top: F) -> F:
+    """``t_i = 1.2·max(z_i) / 255`` from a hidden layer's per-channel maxima (a silent channel borrows
+    the layer's largest)."""
+    return np.where(top > 0, top, float(top.max()) or 1.0) * (HEADROOM / CODES)
+
+
+def _next_codes(acc: NDArray[np.int64], mult: NDArray[np.int64], sh: int) -> F:
+    """``c' = clamp(⌊(acc·M + 2^(sh−1)) / 2^sh⌋, 0, 255)`` (:mod:`.int8`), as floats."""
+    return np.clip((acc * mult + (1 << (sh - 1))) >> sh, 0, CODES).astype(np.float64)
+
+
 def _layer(
     w: F, b: F, step: F, x_mean: F, c_mean: F, out: F | None
 ) -> tuple[F, F, F, NDArray[np.int64], int]:
     """``(Wq, Bq, a, M, sh)`` of one layer (``Wq``, ``Bq`` as floats; ``M``, ``sh`` only for a hidden
     layer, whose output steps are ``out``)."""
-    w_eff = w * step
-    scale = np.abs(w_eff).max(axis=1) / QMAX
-    scale[scale == 0] = 1.0 / QMAX
-    wq = np.rint(w_eff / scale[:, None])
+    wq, scale = _weight_codes(w, step)
     bq = np.clip(np.rint((w @ x_mean + b) / scale - wq @ c_mean), -BIAS_LIMIT, BIAS_LIMIT)
     if out is None:
         return wq, bq, scale, np.zeros(0, dtype=np.int64), 0
@@ -123,12 +147,218 @@ def calibrate(
         if i == len(layers) - 1:
             break
         xf = np.maximum(xf @ w.T + b, 0.0)
-        top = xf.max(axis=0)
-        hidden.append(np.where(top > 0, top, float(top.max()) or 1.0) * (HEADROOM / CODES))
+        hidden.append(_hidden_step(xf.max(axis=0)))
         wq, bq, _, mult, sh = _layer(w, b, step, means[i], codes[i], hidden[i])
         acc = (xc @ wq.T + bq).astype(np.int64)  # integers < 2^31: exact in float64
-        xc, step = np.clip((acc * mult + (1 << (sh - 1))) >> sh, 0, CODES).astype(np.float64), hidden[i]
+        xc, step = _next_codes(acc, mult, sh), hidden[i]
     return Calibration(net.kind, (s_k, p_k), s_step, p_step, tuple(hidden), tuple(means), tuple(codes))
+
+
+class CalibrationRun:
+    """:func:`calibrate` in bounded steps, for the rebuilds inside the real-time loop (docs/method.md §4).
+
+    Started from a snapshot of ``net``'s weights and ``N`` rows, cut into ``K = ⌈N / chunk⌉`` chunks
+    ``R_1 … R_K`` of nearly equal size (at most ``chunk`` rows). Each :meth:`advance` does one of
+    ``2K + L − 1`` steps (``L`` layers), each bounded by ``chunk`` rows of one pass over the wide input or
+    by one small layer on all ``N`` rows, whatever ``N`` is:
+
+    - float pass, chunk ``R_j`` (steps 1 … K): its rows are copied (so a copy of all rows is never one
+      tick's work), then, with ``x_0`` the net's input, ``x_{i+1} = max(W_i·x_i + b_i, 0)`` and the
+      predictions appended where the net joins them, per column
+
+          lo ← min(lo, min_{r∈R_j} x_{0,r}),   hi ← max(hi, max_r x_{0,r}),   S_i ← S_i + Σ_r x_{i,r},
+          top_i ← max(top_i, max_r x_{i+1,r})   (inputs; every layer's input; hidden outputs).
+
+      After ``R_K``: the grids ``(k, s)`` of the ranges ``[lo, hi]`` (module docstring), ``x̄_i = S_i / N``,
+      ``t_i = 1.2·top_i / 255``, and layer 0's ``Wq_0``, which needs the grid only.
+    - int8 pass over layer 0, chunk ``R_j`` (steps K + 1 … 2K): the input codes ``c_{0,r}`` (:func:`input_codes`),
+
+          C_0 ← C_0 + Σ_r c_{0,r},    P_r = Wq_0·c_{0,r}   (kept: N × 64 on the deployed net).
+
+      Layer 0 is the wide one (600 inputs on the deployed net); after it the rows are small.
+    - one step per hidden layer ``i`` (steps 2K + 1 … 2K + L − 1): ``c̄_i`` (``C_0 / N`` for layer 0) gives
+      ``Bq_i`` and ``M_i``, then ``acc_{i,r}`` (``P_r + Bq_0`` for layer 0) and the next codes
+      ``c_{i+1,r}`` of all rows, as :func:`calibrate` runs the chain; the last step returns the result.
+
+    The result is :func:`calibrate`'s on the weights and the rows as copied (a row of the caller's arrays
+    may change until its chunk is copied, as the live replay buffer's do; the result is a calibration on a
+    uniform sample of the stream all the same), bit for bit as far as the arithmetic allows: min and
+    max are exact in any order; ``C_0``, ``P_r`` and ``acc`` are integers below 2^53, exact in float64; each
+    ``S_i`` is reduced with the running sum as its first row, the sequential row order of the one-shot's
+    ``mean`` along axis 0. Only a float product ``W_i·x_i`` could differ in its last bit, where BLAS sums a
+    row in another order for another number of rows (OpenBLAS here does for chunks of 1 or 7 rows, not for
+    64 or more: tests/policy/test_policy_calibration_run.py); then a step or mean moves by an ulp, and a
+    value exactly on a rounding boundary could move by one code. Pure: no clock, no thread; the caller
+    decides when to advance.
+    """
+
+    __slots__ = ("_bounds", "_codes", "_csum", "_done", "_grids", "_hi", "_hidden", "_join", "_layers", "_lo",
+                 "_means", "_n_p", "_n_s", "_p", "_pred", "_sig", "_src", "_step", "_top", "_wq0", "_x", "_xc",
+                 "_xp", "kind")  # fmt: skip
+
+    def __init__(
+        self,
+        net: PolicyNet,
+        signals: NDArray[np.floating],
+        predictions: NDArray[np.floating],
+        chunk: int,
+        recycle: CalibrationRun | None = None,
+    ) -> None:
+        """Snapshot ``net``'s weights; the rows ``[N, n_signals]``, ``[N, n_predictions]`` (N >= 1) are
+        copied chunk by chunk in the float pass (class docstring), so the caller keeps them until then.
+
+        ``recycle``: a finished run, never used again, whose arrays this one may take over where shapes
+        agree (first-touch page faults on fresh arrays cost about as much as copying the rows)."""
+        sig, pred = np.asarray(signals), np.asarray(predictions)
+        check_rows("calib_signals", sig, net.n_signals, batch=True)
+        check_rows("calib_predictions", pred, net.n_predictions, batch=True)
+        n = len(sig)
+        if not 1 <= n == len(pred) or chunk < 1:
+            raise ValueError(f"need N >= 1 rows of both and chunk >= 1; got {n}, {len(pred)} and {chunk}")
+        old = recycle if recycle is not None and recycle.done else None
+        self.kind, self._src = net.kind, (sig, pred)
+        self._sig: NDArray[Any] = _like(sig, old._sig if old else None)
+        self._pred: NDArray[Any] = _like(pred, old._pred if old else None)
+        self._n_s, self._n_p, self._join = net.n_signals, net.n_predictions, prediction_layer(net)
+        self._layers = _weights(net)  # float64 copies: the snapshot the result belongs to
+        k = -(-n // chunk)
+        self._bounds = [n * j // k for j in range(k + 1)]
+        width = -(-n // k)  # the widest chunk: sizes are ⌊N/K⌋ or ⌈N/K⌉ <= chunk
+        # per layer its float input rows of one chunk, after row 0: the running sum S_i
+        self._x: list[FloatArray] = [
+            _empty((width + 1, w.shape[1]), old._x[i] if old else None)
+            for i, (w, _) in enumerate(self._layers)
+        ]
+        for x in self._x:
+            x[0] = 0.0
+        self._xp = np.zeros((width, self._n_p))  # the predictions of one chunk where no layer takes them
+        # P_r = Wq_0·c_{0,r}: every row is set in the int8 pass
+        self._p: FloatArray = _empty((n, self._layers[0][0].shape[0]), old._p if old else None)
+        self._top = [np.zeros(w.shape[0]) for w, _ in self._layers[:-1]]
+        self._lo, self._hi = np.full(self._n_s + self._n_p, np.inf), np.full(self._n_s + self._n_p, -np.inf)
+        self._csum = np.zeros(self._layers[0][0].shape[1])
+        self._step, self._wq0, self._xc = 0, np.zeros(0), np.zeros(0)
+        self._done: Calibration | None = None
+        self._grids: tuple[tuple[int, FloatArray], tuple[int, FloatArray]] = ((0, np.ones(0)),) * 2
+        self._means: list[FloatArray] = []
+        self._hidden: list[FloatArray] = []
+        self._codes: list[FloatArray] = []
+
+    @property
+    def steps(self) -> int:
+        """How many :meth:`advance` calls the whole calibration takes (``2K + L − 1``, at least ``2K + 1``)."""
+        return 2 * (len(self._bounds) - 1) + max(1, len(self._layers) - 1)
+
+    @property
+    def done(self) -> bool:
+        """Whether the last step has run (:meth:`advance` returned the :class:`Calibration`)."""
+        return self._done is not None
+
+    def run(self) -> Calibration:
+        """Every remaining step at once."""
+        while (cal := self.advance()) is None:
+            pass
+        return cal
+
+    def advance(self) -> Calibration | None:
+        """One step (class docstring): the :class:`Calibration` after the last (and on any later call),
+        else None. ValueError on a non-finite row (met in the float pass)."""
+        if self._done is not None:
+            return self._done
+        k, j = len(self._bounds) - 1, self._step
+        if j < k:
+            self._float_chunk(self._bounds[j], self._bounds[j + 1], last=j == k - 1)
+        elif j < 2 * k:
+            self._int_chunk(self._bounds[j - k], self._bounds[j - k + 1])
+        else:
+            self._done = self._chain(j - 2 * k)
+        self._step += 1
+        return self._done
+
+    def _inputs(self, lo: int, hi: int) -> tuple[FloatArray, FloatArray]:
+        """Chunk rows ``lo:hi`` as float64 (as :func:`finite_rows` converts them), written into the first
+        layer's input buffer and, for the predictions, the joining layer's."""
+        c = hi - lo
+        sig = self._x[0][1 : c + 1, : self._n_s]
+        pred = self._x[self._join][1 : c + 1, -self._n_p :] if self._join >= 0 else self._xp[:c]
+        np.copyto(sig, self._sig[lo:hi])
+        np.copyto(pred, self._pred[lo:hi])
+        return sig, pred
+
+    def _float_chunk(self, lo: int, hi: int, last: bool) -> None:
+        c, n_s = hi - lo, self._n_s
+        self._sig[lo:hi], self._pred[lo:hi] = self._src[0][lo:hi], self._src[1][lo:hi]
+        sig, pred = self._inputs(lo, hi)
+        if not (np.isfinite(sig).all() and np.isfinite(pred).all()):
+            raise ValueError(f"calibration rows {lo}..{hi - 1} hold non-finite values")
+        for part, seg in ((slice(0, n_s), sig), (slice(n_s, None), pred)):
+            if seg.size:
+                np.minimum(self._lo[part], seg.min(axis=0), out=self._lo[part])
+                np.maximum(self._hi[part], seg.max(axis=0), out=self._hi[part])
+        for i, (w, b) in enumerate(self._layers):
+            rows = self._x[i][: c + 1]
+            rows[0] = rows.sum(axis=0)  # S_i first, then the chunk's rows in order
+            if i == len(self._layers) - 1:
+                break
+            z = np.maximum(rows[1:] @ w.T + b, 0.0)
+            np.maximum(self._top[i], z.max(axis=0), out=self._top[i])
+            self._x[i + 1][1 : c + 1, : z.shape[1]] = z
+        if last:
+            n, self._src = self._bounds[-1], (self._sig, self._pred)  # the caller's rows are free again
+            s_grid = grid_of_range(self._lo[:n_s], self._hi[:n_s])
+            p_grid = grid_of_range(self._lo[n_s:], self._hi[n_s:]) if self._n_p else (0, np.ones(0))
+            self._grids = (s_grid, p_grid)
+            self._means = [x[0] / n for x in self._x]
+            self._hidden = [_hidden_step(t) for t in self._top]
+            self._wq0 = _weight_codes(self._layers[0][0], self._in_step(0))[0]
+
+    def _in_step(self, i: int) -> FloatArray:
+        """Layer ``i``'s input steps: the signals' or the previous layer's, the predictions' appended where
+        they join."""
+        step = self._grids[0][1] if i == 0 else self._hidden[i - 1]
+        return np.concatenate((step, self._grids[1][1])) if i == self._join else step
+
+    def _int_chunk(self, lo: int, hi: int) -> None:
+        (s_k, s_step), (p_k, p_step) = self._grids
+        sig, pred = self._inputs(lo, hi)
+        xc = input_codes(sig, 1.0 / s_step, s_k)
+        if self._join == 0:
+            xc = np.hstack((xc, input_codes(pred, 1.0 / p_step, p_k)))
+        self._csum += xc.sum(axis=0)  # integers: exact in any order
+        if len(self._layers) > 1:
+            self._p[lo:hi] = xc @ self._wq0.T  # integers < 2^31: exact
+
+    def _chain(self, i: int) -> Calibration | None:
+        """Hidden layer ``i`` of the int8 chain on all rows (class docstring); the result after the last."""
+        n, last = self._bounds[-1], len(self._layers) - 1
+        if i == 0:
+            self._codes.append(self._csum / n)
+        if i < last:
+            (w, b), x_mean, hidden = self._layers[i], self._means[i], self._hidden[i]
+            wq, bq, _, mult, sh = _layer(w, b, self._in_step(i), x_mean, self._codes[i], hidden)
+            acc = (self._p + bq if i == 0 else self._xc @ wq.T + bq).astype(np.int64)
+            self._xc = _next_codes(acc, mult, sh)
+            if i + 1 == self._join:
+                (p_k, p_step) = self._grids[1]
+                pc = input_codes(self._pred.astype(np.float64), 1.0 / p_step, p_k)
+                self._xc = np.hstack((self._xc, pc))
+            self._codes.append(self._xc.mean(axis=0))
+            if i + 1 < last:
+                return None
+        (s_k, s_step), (p_k, p_step) = self._grids
+        steps, means, codes = tuple(self._hidden), tuple(self._means), tuple(self._codes)
+        return Calibration(self.kind, (s_k, p_k), s_step, p_step, steps, means, codes)
+
+
+def _like(a: NDArray[Any], reuse: NDArray[Any] | None) -> NDArray[Any]:
+    """An array of ``a``'s shape and dtype: ``reuse`` where it has them, else a new (empty) one."""
+    fits = reuse is not None and reuse.shape == a.shape and reuse.dtype == a.dtype
+    return reuse if reuse is not None and fits else np.empty_like(a)
+
+
+def _empty(shape: tuple[int, int], reuse: NDArray[Any] | None) -> FloatArray:
+    """A float64 array of ``shape`` (contents undefined): ``reuse`` where it has that shape."""
+    return reuse if reuse is not None and reuse.shape == shape else np.empty(shape)
 
 
 def quantize(net: PolicyNet, cal: Calibration) -> ArrayDict:
