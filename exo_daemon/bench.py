@@ -71,9 +71,8 @@ def run_bench(config: Config | None = None, n: int = 2000, warmup: int = 300) ->
     states = np.array([pipe.normalizer(s.values) for s in stream])
     preds = np.array([pipe.gvfs.update(pipe.coder.active(x), x) for x in states])
     actives = [pipe.coder.active(x) for x in states]
-    for w in pipe.windows:
-        w.reset()
-    windowed = np.array([np.concatenate([w(x) for w in pipe.windows]) for x in states])
+    pipe.windows.reset()
+    windowed = np.array([pipe.windows(x) for x in states])
     sigs = windowed if unit.windowed else states  # the deployed net's own signals input
     stages: dict[str, list[float]] = {}
     stages["skc"] = _time(lambda i: pipe.coder.active(states[i]), n)

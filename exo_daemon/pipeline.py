@@ -108,9 +108,9 @@ class Pipeline:
             self.coder.n_features, self.coder.n_active, n_signals, config.gvf.groups, config.gvf.dtype
         )
         self.with_fp32 = with_fp32
-        self.windows = tuple(WindowFeatures(n_signals, w) for w in config.policy.windows)
+        self.windows = WindowFeatures(n_signals, config.policy.windows)  # every window from one ring
         self.uses_windows = any(n in WINDOWED_KINDS for n in names)
-        n_windowed = sum(w.size for w in self.windows)
+        n_windowed = self.windows.size
         self.policies: dict[str, PolicyUnit] = {}
         rng = np.random.default_rng(config.learner.seed)
         for name in names:
@@ -124,15 +124,14 @@ class Pipeline:
 
     def start_recording(self) -> None:
         """A new recording begins (offline use): the window restarts; learned state is kept."""
-        for w in self.windows:
-            w.reset()
+        self.windows.reset()
 
     def sense(self, sample_set: SampleSet) -> Sensed:
         """The label-free stages: normalize, code (Alg. 1), predict V' (Alg. 2, step left pending), window."""
         state = self.normalizer(sample_set.values)
         active = self.coder.active(state)
         predictions = self.gvfs.predict(active, state)  # every group predicts the same cumulants
-        windowed = np.concatenate([w(state) for w in self.windows]) if self.uses_windows else np.zeros(0)
+        windowed = self.windows(state) if self.uses_windows else np.zeros(0)
         sensed = Sensed(state, predictions, windowed)
         self._last = sensed
         return sensed

@@ -66,7 +66,7 @@ def sense_recording(
     """Stream one recording through the label-free stages (GVFs learning unless ``learn_gvfs`` is off)."""
     pipeline.start_recording()
     n_p = pipeline.gvfs.n_gvfs
-    n_w = sum(w.size for w in pipeline.windows) if pipeline.uses_windows else 0
+    n_w = pipeline.windows.size if pipeline.uses_windows else 0
     states = np.zeros((steps, pipeline.normalizer.size))
     preds = np.zeros((steps, n_p))
     windowed = np.zeros((steps, n_w))

@@ -84,7 +84,7 @@ def stream(
     inputs = [
         (np.zeros((n_t, len(p.config.montage.signals))), np.zeros((n_t, p.gvfs.n_gvfs))) for p, _ in pipes
     ]
-    windowed = [np.zeros((n_t, sum(w.size for w in p.windows) if p.uses_windows else 0)) for p, _ in pipes]
+    windowed = [np.zeros((n_t, p.windows.size if p.uses_windows else 0)) for p, _ in pipes]
     live = {n: np.zeros(n_t, dtype=np.int64) for n in nets}
     live_fp32 = {n: np.zeros(n_t, dtype=np.int64) for n in nets}
     for t, (sample_set, label) in enumerate(ticks):
