@@ -4,5 +4,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 [ "${EXO_SETUP_DONE:-}" = 1 ] || bash scripts/setup.sh
-# The systemd VM test is not in the default run yet (tests/systemd/test_service_in_vm.py says why).
-exec .venv/bin/python -m pytest -q -m "not systemd_vm" "$@"
+# Everything, the systemd VM test included (tests/systemd/, docs/deployment.md).
+exec .venv/bin/python -m pytest -q "$@"

@@ -6,8 +6,10 @@ One VM boot checks, in order: READY only once vcan0 exists (the unit waits, acti
 reason in its status), the nodes feed it, a Zenoh subscriber receives modes, a SIGSTOPped daemon is
 killed by the watchdog and restarted onto its checkpoint, vcan0 down/up is a bus fault then recovery,
 error frames injected on vcan0 drive bus-off / passive / restart, and systemd-analyze security scores
-the unit ≤ 2.5. Never skips: a machine that cannot boot the VM fails it. About 5 minutes with the root
-file system cached (~/.cache/exo-daemon/systemd-vm), about 5 more to build it on a fresh machine.
+the unit ≤ 2.5. Never skips: a machine that cannot boot the VM fails it. The CPU is emulated, so it is
+the slowest test: 19 minutes here with the root file system cached (~/.cache/exo-daemon/systemd-vm),
+30 with it built from scratch (3 of them) on a more loaded machine (docs/deployment.md, "Where the time
+goes").
 """
 
 from __future__ import annotations
@@ -21,9 +23,7 @@ import pytest
 from exo_daemon.devtools.systemd_vm import run_driver_in_vm
 from exo_daemon.devtools.vm import VmError
 
-# Not in the default suite yet: under emulation the daemon reaches READY, then dies (SIGSEGV, cause not
-# found) and later starts fail on the 9p root's /var/lib/private (docs/deployment.md). Run it with
-# `scripts/test.sh -m systemd_vm`.
+# In the default run; `-m systemd_vm` selects it alone, `-m "not systemd_vm"` leaves it out.
 pytestmark = pytest.mark.systemd_vm
 
 REPO = Path(__file__).resolve().parents[2]

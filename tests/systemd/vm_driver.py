@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import signal
 import socket
 import struct
 import subprocess
@@ -262,7 +263,10 @@ def main() -> None:
     pre = show("NRestarts", "ActiveState", "MainPID")
     step("before_sigstop", learner_updates=updates_before, saved=before["checkpoint"]["saved"], **pre)
     t = time.monotonic()
-    os.kill(int(pre["MainPID"]), 19)  # SIGSTOP
+    os.kill(int(pre["MainPID"]), signal.SIGSTOP)
+    # The feed waits while the daemon restarts: its imports take minutes on the emulated CPU, and the
+    # simulator's frames would only compete with them for it.
+    sim.send_signal(signal.SIGSTOP)
     wait_for(
         "NRestarts to grow",
         lambda: int(show("NRestarts")["NRestarts"]) > int(pre["NRestarts"]),
@@ -280,6 +284,7 @@ def main() -> None:
         ),
         timeout=600,
     )
+    sim.send_signal(signal.SIGCONT)
     t_restart = time.monotonic()
     resumed = wait_for(
         "status of the restarted daemon",
