@@ -8,6 +8,8 @@ The paper's three nets run with the dataset's config; ``multiscale_gvf`` (the 4t
 config plus the variant overlay (packaged ``evaluation/variant.yaml`` unless ``--variant-config``).
 
 Writes ``report.json``, ``report.md``, the PNG figures and ``participants/*.json`` into ``--out``.
+``--rebuild`` re-renders them from ``participants/*.json``; with ``--add-baselines`` (prequential) it first
+computes the label-only baselines of a report streamed before they existed (:func:`add_baselines`).
 Exit status: 0 all participants ran, 1 some failed (the report covers the rest), 2 bad arguments.
 """
 
@@ -77,6 +79,13 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
         action="store_true",
         help="no streaming: re-render the report and figures in --out from its participants/*.json",
     )
+    p.add_argument(
+        "--add-baselines",
+        action="store_true",
+        help="with --rebuild, prequential: compute the label-only baselines from the dataset's label "
+        "streams (same --dataset/--data/--montage/--scenario/--config as the run) into participants/*.json "
+        "first; the nets are not re-run and the figures are kept",
+    )
     p.set_defaults(func=run_eval)
     return p
 
@@ -130,15 +139,65 @@ def _participants(args: argparse.Namespace, data: str) -> list[str]:
     return sources.check_participants(requested, sources.list_participants(args.dataset, data))
 
 
-def rebuild(out: Path) -> int:
-    """Re-render ``report.json``/``report.md`` and the figures of ``out`` from its participants' files.
+def add_baselines(out: Path, args: argparse.Namespace) -> dict[str, Any]:
+    """Write :func:`.protocols.prequential_baselines` into each ``out/participants/*.json``, from the
+    label streams of the run's own sources; returns the ``meta.baselines_added_by`` entry.
 
-    The streamed results stay; only the report code runs (``meta.code_commit`` keeps the commit that
-    streamed them, ``meta.report_commit`` is the one that rendered this report).
+    The baselines read labels only, so the nets need not run again. Refused (:class:`.sources.SourceError`)
+    unless the config digest, the scenario and every rebuilt stream's length equal the run's ``meta``.
     """
     import json
 
-    from .figures import write_figures
+    from .protocols import prequential_baselines
+    from .report import to_json
+
+    try:
+        meta = json.loads((out / "report.json").read_text(encoding="utf-8"))["meta"]
+    except (OSError, ValueError, KeyError) as err:
+        raise sources.SourceError(f"cannot read {out / 'report.json'}: {err}") from None
+    config = _config(args)
+    if digest(config) != meta.get("config_digest"):
+        raise sources.SourceError(
+            f"config digest {digest(config)} is not the run's {meta.get('config_digest')}: pass its --config"
+        )
+    if args.dataset == "synthetic" and meta.get("scenario") not in (None, args.scenario):
+        raise sources.SourceError(f"--scenario {args.scenario}: the run walked {meta['scenario']!r}")
+    data = args.data or meta.get("data") or ""
+    files = sorted((out / "participants").glob("*.json"))
+    if not files:
+        raise sources.SourceError(f"no participants/*.json in {out}")
+    for f in files:
+        d = json.loads(f.read_text(encoding="utf-8"))
+        ticks = sources.open_participant(
+            args.dataset, data, str(d["participant"]), config, args.max_steps, args.montage or "full",
+            args.scenario,
+        )  # fmt: skip
+        labels = sources.stream_labels(ticks)
+        want = meta.get("steps", {}).get(f"{d['participant']}_seed{d['seed']}")
+        if labels.size != d["n_steps"] or labels.size != want:
+            raise sources.SourceError(
+                f"{f.name}: the rebuilt stream has {labels.size} ticks, the run {d['n_steps']} (meta {want})"
+            )
+        d["baselines"] = prequential_baselines(labels, len(config.terrains), config.loop.rate_hz)
+        f.write_text(to_json(d), encoding="utf-8")
+    return {
+        "code_commit": _git_commit(),
+        "command": "exo-daemon eval --rebuild --add-baselines",
+        "note": "computed after the nets' run from the same label streams (lengths checked against "
+        "meta.steps); the nets were not re-run",
+    }
+
+
+def rebuild(out: Path, baselines: dict[str, Any] | None = None) -> int:
+    """Re-render ``report.json``/``report.md`` and the figures of ``out`` from its participants' files.
+
+    The streamed results stay; only the report code runs (``meta.code_commit`` keeps the commit that
+    streamed them, ``meta.report_commit`` is the one that rendered this report). ``baselines``: the
+    ``meta.baselines_added_by`` entry of :func:`add_baselines`; the figures (nets only) are then kept.
+    """
+    import json
+
+    from .figures import FIGURES, write_figures
     from .report import build_report, write_report
     from .scoring import ParticipantResult
 
@@ -154,8 +213,13 @@ def rebuild(out: Path) -> int:
         print(f"exo-daemon eval --rebuild: no participants/*.json in {out}", file=sys.stderr)
         return 2
     meta["report_commit"] = _git_commit()
+    if baselines is not None:
+        meta["baselines_added_by"] = baselines
     report = build_report(results, dataset, terrains, nets, meta)
-    names = write_figures(out, results, nets, terrains)
+    if baselines is None:
+        names = write_figures(out, results, nets, terrains)
+    else:
+        names = [f for f in FIGURES if (out / f).is_file()]
     js, md = write_report(out, report, names)
     print(f"rebuilt {js}, {md} and {len(names)} figures from {len(results)} participant files")
     return 0
@@ -200,8 +264,18 @@ def rebuild_heldout(out: Path) -> int:
 
 def run_eval(args: argparse.Namespace) -> int:
     """Run the evaluation the arguments describe; print where the report went."""
+    if args.add_baselines and not (args.rebuild and args.protocol == "prequential"):
+        print("exo-daemon eval: --add-baselines goes with --rebuild --protocol prequential", file=sys.stderr)
+        return 2
     if args.rebuild and args.protocol != "prequential":
         return rebuild_heldout(Path(args.out))
+    if args.rebuild and args.add_baselines:
+        try:
+            added = add_baselines(Path(args.out), args)
+        except (sources.SourceError, ConfigError) as err:
+            print(f"exo-daemon eval --add-baselines: {err}", file=sys.stderr)
+            return 2
+        return rebuild(Path(args.out), added)
     if args.rebuild:
         return rebuild(Path(args.out))
     try:

@@ -103,6 +103,9 @@ def _save(fig: plt.Figure, path: Path) -> Path:
     return path
 
 
+FIGURES = ("convergence.png", "confusion.png", "gvf_predictions.png")
+
+
 def write_figures(
     out_dir: str | Path, results: Sequence[ParticipantResult], nets: Sequence[str], terrains: Sequence[str]
 ) -> list[str]:
@@ -111,8 +114,8 @@ def write_figures(
     if not results:
         return []
     made = [
-        convergence(results, nets, out / "convergence.png"),
-        confusion(results, nets, terrains, out / "confusion.png"),
-        gvf_predictions(results[0], out / "gvf_predictions.png"),
+        convergence(results, nets, out / FIGURES[0]),
+        confusion(results, nets, terrains, out / FIGURES[1]),
+        gvf_predictions(results[0], out / FIGURES[2]),
     ]
     return [p.name for p in made if p is not None]

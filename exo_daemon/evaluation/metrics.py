@@ -1,6 +1,7 @@
 """Scores of one participant's stream (docs/method.md §6); pure NumPy, deterministic.
 
 Label arrays use ``-1`` for an unlabeled tick (no manual mode selection yet); such ticks are not scored.
+A prediction of ``-1`` (:data:`NO_DECISION`, e.g. a baseline with nothing to go on yet) is a wrong one.
 Accuracies are fractions in [0, 1]; a quantity with nothing to score is NaN.
 """
 
@@ -13,6 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.signal import lfilter
 
 UNLABELED = -1
+NO_DECISION = -1
 #: A GVF is scored where the return's truncated tail weighs less than this (γ^h < tol).
 RETURN_TAIL_TOL = 1e-3
 
@@ -51,9 +53,16 @@ def confusion_matrix(pred: ArrayLike, labels: ArrayLike, n_classes: int) -> IntA
 
 
 def per_class_accuracy(pred: ArrayLike, labels: ArrayLike, n_classes: int) -> FloatArray:
-    """Per-terrain accuracy (recall: correct / ticks of that terrain), NaN for an absent terrain (Table 1)."""
-    cm = confusion_matrix(pred, labels, n_classes)
-    support = cm.sum(axis=1)
+    """Per-terrain accuracy (recall: correct / ticks of that terrain), NaN for an absent terrain (Table 1).
+
+    A tick predicted :data:`NO_DECISION` counts in its terrain's support, never as correct.
+    """
+    p, y = _pair(pred, labels)
+    decided = p != NO_DECISION
+    cm = confusion_matrix(p[decided], y[decided], n_classes)
+    if y.size and (y.min() < 0 or y.max() >= n_classes):
+        raise ValueError(f"class index outside [0, {n_classes})")
+    support = np.bincount(y, minlength=n_classes)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(support > 0, np.diag(cm) / support, math.nan)
 

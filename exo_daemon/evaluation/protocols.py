@@ -18,6 +18,9 @@ Beside the nets, on the same ticks and the same training data: the majority clas
 standard (windowed time-domain features over 300 ms and shrinkage LDA, scikit-learn), and the same LDA
 on the deployed net's own windows (``lda_net_windows``, a stronger linear reference). Each net's int8
 votes are scored raw and after the daemon's confidence gate (:func:`.gating.gate_modes`).
+
+Under ``prequential`` (the paper's protocol, :mod:`.runner`) the label-only rows are causal too: the
+majority of the labels given so far and the label 1 s earlier (:func:`prequential_baselines`).
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ from exo_daemon.training import SensedRecording, train
 
 from . import metrics
 from .gating import gate_modes
-from .sources import TickSource
+from .sources import TickSource, stream_labels
 
 PROTOCOLS = ("prequential", "split", "lopo", "frozen")
 LDA_WINDOW = 10  # ticks: ~300 ms at 33 Hz, the standard analysis window
@@ -125,6 +128,45 @@ def lda_votes(
 def majority_votes(train_labels: Sequence[IntArray], n: int) -> IntArray:
     y = np.concatenate(list(train_labels))
     return np.full(n, int(np.bincount(y[y >= 0]).argmax()), dtype=np.int64)
+
+
+def running_majority_votes(labels: IntArray, n_terrains: int) -> IntArray:
+    """The prequential majority: at tick t, the most frequent label among the labelled ticks before t.
+
+    What :func:`majority_votes` trained on the stream so far says (ties to the lower terrain index);
+    :data:`.metrics.NO_DECISION` until a first label has been seen.
+    """
+    y = np.asarray(labels, dtype=np.int64)
+    seen = np.zeros((y.size + 1, n_terrains), dtype=np.int64)
+    ok = np.flatnonzero(y >= 0)
+    seen[ok + 1, y[ok]] = 1
+    counts = np.cumsum(seen, axis=0)[:-1]  # row t: the labels of ticks 0..t-1
+    votes = counts.argmax(axis=1).astype(np.int64)
+    votes[counts.sum(axis=1) == 0] = metrics.NO_DECISION
+    return votes
+
+
+def persistence_votes(labels: IntArray, lag: int) -> IntArray:
+    """The label ``lag`` ticks earlier; :data:`.metrics.NO_DECISION` where that tick does not exist or
+    is unlabelled."""
+    if lag < 1:
+        raise ValueError(f"lag must be >= 1 tick; got {lag}")
+    y = np.asarray(labels, dtype=np.int64)
+    votes = np.full(y.size, metrics.NO_DECISION, dtype=np.int64)
+    votes[lag:] = np.where(y[:-lag] >= 0, y[:-lag], metrics.NO_DECISION)
+    return votes
+
+
+def prequential_baselines(labels: IntArray, n_terrains: int, rate_hz: float) -> dict[str, Any]:
+    """Label-only rows beside a prequential accuracy, on the same ticks (every labelled one).
+
+    ``majority``: :func:`running_majority_votes`; ``persistence_1s``: the label 1 s earlier
+    (``round(rate_hz)`` ticks, :func:`persistence_votes`). Neither reads a sensor.
+    """
+    return {
+        "majority": scores(running_majority_votes(labels, n_terrains), labels, n_terrains),
+        "persistence_1s": scores(persistence_votes(labels, round(rate_hz)), labels, n_terrains),
+    }
 
 
 def frozen_decisions(
@@ -235,7 +277,7 @@ def run_lopo(
 def run_split(config: Config, ticks: TickSource, nets: Sequence[str], seed: int) -> dict[str, Any]:
     """One participant under ``split``: untrained nets learn on the learn ticks, scored on the rest."""
     pipe = Pipeline(config, nets=tuple(nets))
-    labels = np.array([(-1 if lab is None else lab) for _, lab in ticks], dtype=np.int64)
+    labels = stream_labels(ticks)
     learn = split_mask(labels)
     test_mask = ~learn
     probs = prequential_probs(pipe, ticks, learn)

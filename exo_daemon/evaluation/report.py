@@ -64,6 +64,7 @@ def build_report(
     pids = list(groups)
     seeds = sorted({r.seed for r in results})
     report: dict[str, Any] = {
+        "protocol": "prequential",
         "dataset": dataset,
         "participants": pids,
         "terrains": list(terrains),
@@ -79,6 +80,11 @@ def build_report(
             return {p: _nanmean([getattr(r.nets[net], field) for r in rs]) for p, rs in groups.items()}
 
         preq, final, agree = avg("prequential_accuracy"), avg("final_accuracy"), avg("int8_agreement")
+        # balanced accuracy (metrics.balanced_accuracy): the mean recall over the terrains walked
+        preq_bal = {
+            p: _nanmean([_nanmean(r.nets[net].per_terrain_prequential) for r in rs])
+            for p, rs in groups.items()
+        }
         final_values[net], preq_values[net] = list(final.values()), list(preq.values())
         per_terrain: dict[str, Any] = {}
         for i, t in enumerate(terrains):
@@ -93,11 +99,25 @@ def build_report(
         report["nets"][net] = {
             "title": NET_TITLES.get(net, net),
             "prequential_accuracy": _summary(preq),
+            "prequential_balanced_accuracy": _summary(preq_bal),
             "final_accuracy": _summary(final),
             "per_terrain": per_terrain,
             "int8_agreement": _nanmean(list(agree.values())),
             "int8_agreement_per_participant": agree,
         }
+    # the label-only rows, shaped as the held-out reports' baselines (heldout.build_heldout_report)
+    report["baselines"] = {
+        base: {
+            f: _summary(
+                {
+                    p: _nanmean([r.baselines[base][f] for r in rs if base in r.baselines])
+                    for p, rs in groups.items()
+                }
+            )
+            for f in ("accuracy", "balanced_accuracy")
+        }
+        for base in sorted({b for r in results for b in r.baselines})
+    }
     overall = stats.compare(final_values)
     report["stats"] = {
         "quantity": "final_accuracy",
@@ -223,6 +243,53 @@ def _headline(report: dict[str, Any], ref: str) -> list[str]:
     return lines
 
 
+BASELINE_TITLES = {
+    "majority": "majority of the labels so far",
+    "persistence_1s": "the label 1 s earlier",
+}
+
+
+def _beside_baselines(report: dict[str, Any]) -> list[str]:
+    """Each net's prequential accuracy beside the label-only rows, scored on the same ticks."""
+    bases: dict[str, Any] = report.get("baselines") or {}
+    if not bases:
+        return []
+    lines = [
+        "",
+        "## Prequential accuracy beside label-only baselines (%)",
+        "",
+        "| row | prequential accuracy | balanced accuracy |",
+        "|---|---|---|",
+    ]
+    for n in report["nets"].values():
+        pa, pb = n["prequential_accuracy"], n.get("prequential_balanced_accuracy", {})
+        lines.append(
+            f"| {n['title']} | {_pct(pa['mean'], pa['sd'])} | "
+            f"{_pct(pb.get('mean', math.nan), pb.get('sd', math.nan))} |"
+        )
+    for base, e in bases.items():
+        acc, bal = e["accuracy"], e["balanced_accuracy"]
+        lines.append(
+            f"| baseline: {base} ({BASELINE_TITLES.get(base, base)}) | {_pct(acc['mean'], acc['sd'])} | "
+            f"{_pct(bal['mean'], bal['sd'])} |"
+        )
+    lines += [
+        "",
+        "Every labelled tick of each participant, as the nets' prequential accuracy; mean (± sd) across "
+        "participants. The baselines read labels only: the most frequent label among the ticks before "
+        "(no decision before a first label), and the label round(rate) ticks earlier (no decision on "
+        "the first second); a tick with no decision counts as wrong. Balanced: mean recall over the "
+        "terrains walked.",
+    ]
+    added = report.get("meta", {}).get("baselines_added_by")
+    if added:
+        lines.append(
+            f"The baselines were added after the nets' run, from the same label streams "
+            f"(code {added.get('code_commit')}; `{added.get('command')}`)."
+        )
+    return lines
+
+
 def render_markdown(report: dict[str, Any], figures: Sequence[str] = ()) -> str:
     """``report.md``: Table 1 (per-terrain mean ± sd per net, stars), overall accuracies, p-values."""
     nets: dict[str, Any] = report["nets"]
@@ -266,6 +333,7 @@ def render_markdown(report: dict[str, Any], figures: Sequence[str] = ()) -> str:
         lines.append(
             f"| {n['title']} | {_pct(fa['mean'], fa['sd'])} | {_pct(pa['mean'], pa['sd'])} | {agree_s} |"
         )
+    lines += _beside_baselines(report)
     pairs = [(a, b) for i, a in enumerate(nets) for b in list(nets)[i + 1 :]]
     lines += ["", *_headline(report, ref)]
     paper = st.get("paper_nets")

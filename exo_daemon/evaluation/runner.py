@@ -3,7 +3,8 @@
 Each participant's recording is streamed once, in order, tick by tick, exactly as the daemon runs it:
 the nets listed train side by side on the same GVF predictions; every tick is decided by each int8 net
 before that tick's label is learned (test-then-train). At the end, each final int8 net decides every
-tick of the recording again (end-of-training accuracy, paper §Results). Participants (× seeds) are
+tick of the recording again (end-of-training accuracy, paper §Results). Beside the nets, on the same
+ticks, the label-only rows of :func:`.protocols.prequential_baselines`. Participants (× seeds) are
 independent tasks for :func:`.executor.run_tasks` (local worker processes or a Dask scheduler); a task
 returns its scores as JSON text, written to ``participants/<id>_seed<k>.json`` as it arrives.
 
@@ -29,7 +30,7 @@ from exo_daemon.config import Config, to_mapping
 from exo_daemon.config.loader import from_mapping
 from exo_daemon.pipeline import Pipeline
 
-from . import sources
+from . import protocols, sources
 from .executor import run_tasks, write_participant
 from .scoring import ParticipantResult, StreamRecord, score_stream
 from .variant import VARIANT_NETS
@@ -158,7 +159,9 @@ def run_task(task: Task, _shared: Any = None) -> str:
         file=sys.stderr,
         disable=None,
     ) as bar:
-        result = score_stream(stream(config, ticks, task.nets, task.seed, bar.update, variant))
+        rec = stream(config, ticks, task.nets, task.seed, bar.update, variant)
+    result = score_stream(rec)
+    result.baselines = protocols.prequential_baselines(rec.labels, rec.n_terrains, config.loop.rate_hz)
     return to_json(result.to_dict())
 
 

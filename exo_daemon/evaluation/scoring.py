@@ -81,6 +81,8 @@ class ParticipantResult:
     trace: GVFTrace | None = None
     persistence_nrmse: list[float] = field(default_factory=list)  # the same error for "V = Z_t now"
     extra: dict[str, Any] = field(default_factory=dict)
+    # label-only rows on the same ticks (protocols.prequential_baselines): name → accuracy, balanced, …
+    baselines: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -101,6 +103,7 @@ class ParticipantResult:
             trace=trace,
             persistence_nrmse=_nan(d.get("persistence_nrmse", [])),
             extra=dict(d.get("extra", {})),
+            baselines={b: {k: _nan(v) for k, v in e.items()} for b, e in d.get("baselines", {}).items()},
         )
 
 

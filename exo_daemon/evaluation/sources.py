@@ -59,6 +59,13 @@ class ArrayTicks:
             yield SampleSet.from_values(t / self.rate_hz, self.values[t], label), label
 
 
+def stream_labels(ticks: TickSource) -> NDArray[np.int64]:
+    """A recording's labels, one per tick (−1 = none); an :class:`ArrayTicks` without streaming it."""
+    if isinstance(ticks, ArrayTicks):
+        return ticks.labels.copy()
+    return np.array([(-1 if lab is None else lab) for _, lab in ticks], dtype=np.int64)
+
+
 def _cut(
     values: NDArray[np.float64], labels: NDArray[np.int64], max_steps: int | None
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
