@@ -36,7 +36,19 @@ ArrayDict = dict[str, NDArray[np.generic]]
 
 
 class FlatAdam:
-    """Adam (Kingma & Ba 2015, Algorithm 1; torch.optim.Adam's defaults) on one flat float32 array."""
+    """Adam (Kingma & Ba 2015, Algorithm 1; torch.optim.Adam's defaults) on one flat float32 array.
+
+    Every operation is a float32 operation (the scalars as float32, as NumPy casts them). The three on
+    the first moment ``m`` and the step ``m / d`` run in float64 registers and round once back to
+    float32: where a weight's gradient has been zero for a while (dead ReLU units, unused windowed
+    inputs), ``m`` decays into the subnormal range, and float32 multiplies and divides on subnormals take
+    a microcode assist on x86 (about 450 of 520 µs a step on the deployed net after 1300 ticks, 69 % of
+    ``m`` subnormal). The float64 product of two float32 numbers is exact, and a float64 quotient
+    rounded to float32 is the correctly rounded float32 quotient (53 >= 2·24 + 2: Figueroa 1995, "When
+    is double rounding innocuous?"), so each gives the float32 operation's result bit for bit
+    (tests/policy/test_policy_learner.py). ``v`` decays 100 times slower; where it too turns subnormal
+    (after ~10^5 zero-gradient steps) its float32 operations slow down, with the same results.
+    """
 
     def __init__(
         self,
@@ -59,7 +71,7 @@ class FlatAdam:
         self.step_count += 1
         bc1 = 1.0 - b1**self.step_count
         bc2_sqrt = math.sqrt(1.0 - b2**self.step_count)
-        m *= b1
+        np.multiply(m, np.float32(b1), out=m, dtype=np.float64, casting="same_kind")  # m *= b1, exactly
         np.multiply(g, 1.0 - b1, out=tmp)
         m += tmp
         v *= b2
@@ -69,8 +81,8 @@ class FlatAdam:
         np.sqrt(v, out=tmp)
         tmp /= bc2_sqrt
         tmp += self.eps
-        np.divide(m, tmp, out=tmp)
-        tmp *= -self.lr / bc1
+        np.divide(m, tmp, out=tmp, dtype=np.float64, casting="same_kind")  # m / tmp, exactly
+        np.multiply(tmp, np.float32(-self.lr / bc1), out=tmp, dtype=np.float64, casting="same_kind")
         self.param += tmp
 
 
