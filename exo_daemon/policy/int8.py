@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from . import quantize as build
 from .nets import NET_KINDS, PolicyNet
-from .quantize import CODES, EXACT, M_BITS, ArrayDict, Calibration
+from .quantize import CODES, EXACT, M_BITS, QMAX, ArrayDict, Calibration
 
 FloatArray = NDArray[np.float64]
 
@@ -64,6 +64,40 @@ def _fused(wq: NDArray[Any], bq: NDArray[Any], mult: NDArray[Any] | None, sh: in
     return _ro(f.astype(np.float64) * 2.0**-sh)  # a power of two: exact
 
 
+def _fused_built(layer: build.QuantLayer, wq8: NDArray[np.int8], hidden: bool, i: int) -> FloatArray:
+    """:func:`_fused` of a layer :func:`.quantize.quantize_layers` just made, the same array bit for bit,
+    straight from its ``Bq`` and ``Wq`` (``wq8``: its int8 array, 1/8 of the float one to read). Its checks pass where the bound
+    ``β_i = 127·255·n_in + |Bq_i| >= Σ_j |Wq_ij|·255 + |Bq_i|`` keeps ``β_i < 2^31`` and
+    ``β_i·M_i + 2^(sh−1) < 2^53``: then every product and sum below is an integer times ``2^−sh`` under
+    ``2^53``, exact in float64 as in int64. Otherwise (or on a malformed ``M``) :func:`_fused` decides."""
+    wq, bq, _, mult, sh = layer
+    beta = np.abs(bq) + float(QMAX * CODES * wq.shape[1])  # integers < 2^53: exact
+    ok = float(beta.max(initial=0.0)) < 2**31
+    if hidden:
+        ok = ok and len(mult) == len(bq) and 0 <= mult.min() <= mult.max() < 2**M_BITS and 1 <= sh < 62
+        ok = ok and float((beta * mult).max()) + 2.0 ** (sh - 1) < EXACT
+    if not ok:
+        return _fused(wq.astype(np.int8), bq.astype(np.int32), mult if hidden else None, sh, i)
+    f = np.empty((1 + wq.shape[1], wq.shape[0]))
+    if hidden:  # Wq·(M·2^−sh) = (Wq·M)·2^−sh and Bq·(M·2^−sh) + ½ = (Bq·M + 2^(sh−1))·2^−sh, all exact
+        m = mult * 2.0**-sh
+        np.multiply(wq8.T, m, out=f[1:])
+        np.multiply(bq, m, out=f[0])
+        f[0] += 0.5
+    else:
+        f[0], f[1:] = bq, wq8.T
+    f.setflags(write=False)
+    return f
+
+
+def _check_grids(steps: list[FloatArray], offsets: list[int], n_s: int, n_p: int) -> None:
+    """ValueError unless the input grids are one finite positive step per column and offsets 0..254."""
+    if [s.shape for s in steps] != [(n_s,), (n_p,)] or not set(offsets) <= set(range(CODES)):
+        raise ValueError("input grids must be one step per signal / prediction column, offsets 0..254")
+    if not all(np.isfinite(s).all() and (s > 0).all() for s in steps):
+        raise ValueError("input grid steps must be finite and positive")
+
+
 class Int8Policy:
     """An int8-quantized policy net; build with :meth:`from_float`, or load :meth:`state_arrays`."""
 
@@ -88,10 +122,7 @@ class Int8Policy:
             raise ValueError(f"int8 policy arrays are incomplete or malformed: {err!r}") from None
         if not 0 <= kind_i < len(NET_KINDS) or n_layers < 1 or n_s < 1 or n_p < 0 or join >= n_layers:
             raise ValueError(f"int8 policy meta is malformed: {arrays['meta']}")
-        if [s.shape for s in steps] != [(n_s,), (n_p,)] or not set(offsets) <= set(range(CODES)):
-            raise ValueError("input grids must be one step per signal / prediction column, offsets 0..254")
-        if not all(np.isfinite(s).all() and (s > 0).all() for s in steps):
-            raise ValueError("input grid steps must be finite and positive")
+        _check_grids(steps, offsets, n_s, n_p)
         n_in = [n_s + (n_p if join == 0 else 0)] + [len(f[0]) + (n_p if i + 1 == join else 0) for i, f in
                                                     enumerate(fused[:-1])]  # fmt: skip
         for i, f in enumerate(fused):
@@ -99,18 +130,53 @@ class Int8Policy:
                 raise ValueError(f"layer{i}: expects {len(f) - 1} inputs, the previous layer gives {n_in[i]}")
         if fused[-1].shape[1] != n_t or dequant.shape != (n_t,) or dequant.dtype != np.float32:
             raise ValueError(f"the last layer must have {n_t} outputs and a float32 [{n_t}] dequant scale")
+        self._setup({k: _ro(v) for k, v in arrays.items()}, fused, steps, offsets, _ro(dequant), calibration)
+
+    @classmethod
+    def _built(cls, net: PolicyNet, cal: Calibration) -> Int8Policy:
+        """``net`` quantized on ``cal`` (:func:`.quantize.quantize_layers`), set up as ``cls(arrays, cal)``
+        would be, bit for bit, without reading back and copying the arrays the quantizer just made:
+        their shapes and dtypes hold by construction, the exactness checks by :func:`_fused_built`, and
+        the cheap checks on the grids (a :class:`Calibration` may be made by hand) run as there."""
+        arrays, layers = build.quantize_layers(net, cal)
+        arrays["signals/step"], arrays["predictions/step"] = (
+            cal.signal_step.copy(),
+            cal.prediction_step.copy(),
+        )
+        for a in arrays.values():
+            a.setflags(write=False)  # new arrays, referenced nowhere else
+        steps = [np.asarray(arrays[f"{k}/step"], dtype=np.float64) for k in ("signals", "predictions")]
+        offsets = [int(v) for v in arrays["input_offsets"]]
+        _check_grids(steps, offsets, net.n_signals, net.n_predictions)
+        n = len(layers)
+        fused = [_fused_built(la, arrays[f"layer{i}/weight_q"], i < n - 1, i) for i, la in enumerate(layers)]
+        self = object.__new__(cls)
+        self._setup(arrays, fused, steps, offsets, arrays[f"layer{len(layers) - 1}/dequant"], cal)
+        return self
+
+    def _setup(
+        self,
+        arrays: ArrayDict,
+        fused: list[FloatArray],
+        steps: list[FloatArray],
+        offsets: list[int],
+        dequant: NDArray[np.float32],
+        calibration: Calibration | None,
+    ) -> None:
+        """Scratch rows and views over checked, read-only ``arrays`` and their layers' ``F``; then frozen."""
+        kind_i, n_s, n_p, n_t, _, join = (int(v) for v in arrays["meta"])
         rows = [np.ones(len(f)) for f in fused]  # per layer: the constant 1 (bias), then its input codes
         accs = [np.zeros(f.shape[1]) for f in fused]
         self._layers = [
             (f, rows[i], accs[i], rows[i + 1][1 : 1 + len(accs[i])]) for i, f in enumerate(fused[:-1])
         ]
-        self._out = (fused[-1], rows[-1], accs[-1], _ro(dequant))
+        self._out = (fused[-1], rows[-1], accs[-1], dequant)
         coding = [(_ro(1.0 / s), k + 0.5, np.zeros(len(s))) for s, k in zip(steps, offsets, strict=True)]
         self._s = (*coding[0], rows[0][1 : 1 + n_s])
         self._p = (*coding[1], rows[join][len(rows[join]) - n_p :] if join >= 0 else None)
         self.kind, self.n_signals, self.n_predictions, self.n_terrains = NET_KINDS[kind_i], n_s, n_p, n_t
         self.pred_layer, self._cal = join, calibration
-        self._arrays = {k: _ro(v) for k, v in arrays.items()}
+        self._arrays = arrays
         self._frozen = True
 
     def __setattr__(self, name: str, value: Any) -> None:
@@ -123,8 +189,7 @@ class Int8Policy:
         cls, net: PolicyNet, calib_signals: NDArray[np.floating], calib_predictions: NDArray[np.floating]
     ) -> Int8Policy:
         """Quantize ``net`` on grids calibrated on the given rows (the replay buffer)."""
-        cal = build.calibrate(net, calib_signals, calib_predictions)
-        return cls(build.quantize(net, cal), cal)
+        return cls._built(net, build.calibrate(net, calib_signals, calib_predictions))
 
     @property
     def can_requantize(self) -> bool:
@@ -138,7 +203,7 @@ class Int8Policy:
         cal = calibration if calibration is not None else self._cal
         if cal is None:
             raise ValueError("this int8 policy carries no calibration (loaded from arrays): use from_float")
-        return type(self)(build.quantize(net, cal), cal)
+        return type(self)._built(net, cal)
 
     def state_arrays(self) -> ArrayDict:
         """All quantized parameters and grids as plain arrays (copies; int8 weights, int32 biases)."""

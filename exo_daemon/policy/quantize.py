@@ -71,9 +71,13 @@ def finite_rows(
     return sig, pred
 
 
-def input_codes(x: FloatArray, inv_step: FloatArray, k: int) -> FloatArray:
-    """``c = clamp(⌊x·(1/s) + (k + ½)⌋, 0, 255)``, in this order of float operations (both int8 paths)."""
-    return np.clip(np.floor(x * inv_step + (k + 0.5)), 0, CODES)
+def input_codes(x: FloatArray, inv_step: FloatArray, k: int, out: FloatArray | None = None) -> FloatArray:
+    """``c = clamp(⌊x·(1/s) + (k + ½)⌋, 0, 255)``, in this order of float operations (both int8 paths);
+    into ``out`` (``x``'s shape) if given."""
+    c = np.multiply(x, inv_step, out=out)
+    c += k + 0.5
+    np.floor(c, out=c)
+    return np.clip(c, 0, CODES, out=c)
 
 
 def input_grid(x: FloatArray) -> tuple[int, FloatArray]:
@@ -95,9 +99,11 @@ def _weight_codes(w: F, step: F) -> tuple[F, F]:
     """``(Wq, a)`` of one layer on input steps ``step``: ``a_i = max_j |W_ij·s_j| / 127``,
     ``Wq_ij = rint(W_ij·s_j / a_i)`` (``Wq`` as floats)."""
     w_eff = w * step
-    scale = np.abs(w_eff).max(axis=1) / QMAX
+    scale = np.maximum(w_eff.max(axis=1), -w_eff.min(axis=1))  # max_j |W_ij·s_j| without an |·| pass
+    scale /= QMAX
     scale[scale == 0] = 1.0 / QMAX
-    return np.rint(w_eff / scale[:, None]), scale
+    np.divide(w_eff, scale[:, None], out=w_eff)
+    return np.rint(w_eff, out=w_eff), scale
 
 
 def _hidden_step(top: F) -> F:
@@ -126,8 +132,11 @@ def _layer(
 
 
 def _weights(net: PolicyNet) -> list[tuple[FloatArray, FloatArray]]:
+    """Every layer's ``(W, b)`` as float64 copies (exact; NumPy's conversion costs less than torch's)."""
+    f64 = np.float64
     return [
-        (m.weight.detach().double().numpy(), m.bias.detach().double().numpy()) for m in net.linear_layers()
+        (m.weight.detach().numpy().astype(f64), m.bias.detach().numpy().astype(f64))
+        for m in net.linear_layers()
     ]
 
 
@@ -192,9 +201,9 @@ class CalibrationRun:
     decides when to advance.
     """
 
-    __slots__ = ("_bounds", "_codes", "_csum", "_done", "_grids", "_hi", "_hidden", "_join", "_layers", "_lo",
-                 "_means", "_n_p", "_n_s", "_p", "_pred", "_sig", "_src", "_step", "_top", "_wq0", "_x", "_xc",
-                 "_xp", "kind")  # fmt: skip
+    __slots__ = ("_bounds", "_c0", "_codes", "_csum", "_done", "_grids", "_hi", "_hidden", "_join", "_layers",
+                 "_lo", "_means", "_n_p", "_n_s", "_p", "_pred", "_sig", "_src", "_step", "_top", "_wq0", "_x",
+                 "_xc", "_xp", "_z", "kind")  # fmt: skip
 
     def __init__(
         self,
@@ -232,6 +241,12 @@ class CalibrationRun:
         for x in self._x:
             x[0] = 0.0
         self._xp = np.zeros((width, self._n_p))  # the predictions of one chunk where no layer takes them
+        # scratch of one chunk: each hidden layer's output, the first layer's input codes
+        self._z: list[FloatArray] = [
+            _empty((width, w.shape[0]), old._z[i] if old else None)
+            for i, (w, _) in enumerate(self._layers[:-1])
+        ]
+        self._c0: FloatArray = _empty((width, self._layers[0][0].shape[1]), old._c0 if old else None)
         # P_r = Wq_0·c_{0,r}: every row is set in the int8 pass
         self._p: FloatArray = _empty((n, self._layers[0][0].shape[0]), old._p if old else None)
         self._top = [np.zeros(w.shape[0]) for w, _ in self._layers[:-1]]
@@ -289,18 +304,22 @@ class CalibrationRun:
         c, n_s = hi - lo, self._n_s
         self._sig[lo:hi], self._pred[lo:hi] = self._src[0][lo:hi], self._src[1][lo:hi]
         sig, pred = self._inputs(lo, hi)
-        if not (np.isfinite(sig).all() and np.isfinite(pred).all()):
+        # a column's min and max are finite iff all its values are (NaN propagates through both)
+        ranges = [(part, seg.min(axis=0), seg.max(axis=0)) for part, seg in ((slice(0, n_s), sig),
+                  (slice(n_s, None), pred)) if seg.size]  # fmt: skip
+        if not all(np.isfinite(a).all() for _, lo_, hi_ in ranges for a in (lo_, hi_)):
             raise ValueError(f"calibration rows {lo}..{hi - 1} hold non-finite values")
-        for part, seg in ((slice(0, n_s), sig), (slice(n_s, None), pred)):
-            if seg.size:
-                np.minimum(self._lo[part], seg.min(axis=0), out=self._lo[part])
-                np.maximum(self._hi[part], seg.max(axis=0), out=self._hi[part])
+        for part, lo_, hi_ in ranges:
+            np.minimum(self._lo[part], lo_, out=self._lo[part])
+            np.maximum(self._hi[part], hi_, out=self._hi[part])
         for i, (w, b) in enumerate(self._layers):
             rows = self._x[i][: c + 1]
             rows[0] = rows.sum(axis=0)  # S_i first, then the chunk's rows in order
             if i == len(self._layers) - 1:
                 break
-            z = np.maximum(rows[1:] @ w.T + b, 0.0)
+            z = np.matmul(rows[1:], w.T, out=self._z[i][:c])
+            z += b
+            np.maximum(z, 0.0, out=z)
             np.maximum(self._top[i], z.max(axis=0), out=self._top[i])
             self._x[i + 1][1 : c + 1, : z.shape[1]] = z
         if last:
@@ -321,12 +340,13 @@ class CalibrationRun:
     def _int_chunk(self, lo: int, hi: int) -> None:
         (s_k, s_step), (p_k, p_step) = self._grids
         sig, pred = self._inputs(lo, hi)
-        xc = input_codes(sig, 1.0 / s_step, s_k)
+        xc = self._c0[: hi - lo]
+        input_codes(sig, 1.0 / s_step, s_k, out=xc[:, : self._n_s])
         if self._join == 0:
-            xc = np.hstack((xc, input_codes(pred, 1.0 / p_step, p_k)))
+            input_codes(pred, 1.0 / p_step, p_k, out=xc[:, self._n_s :])
         self._csum += xc.sum(axis=0)  # integers: exact in any order
         if len(self._layers) > 1:
-            self._p[lo:hi] = xc @ self._wq0.T  # integers < 2^31: exact
+            np.matmul(xc, self._wq0.T, out=self._p[lo:hi])  # integers < 2^31: exact
 
     def _chain(self, i: int) -> Calibration | None:
         """Hidden layer ``i`` of the int8 chain on all rows (class docstring); the result after the last."""
@@ -361,8 +381,19 @@ def _empty(shape: tuple[int, int], reuse: NDArray[Any] | None) -> FloatArray:
     return reuse if reuse is not None and reuse.shape == shape else np.empty(shape)
 
 
+#: One quantized layer as :func:`_layer` gives it: ``(Wq, Bq, a, M, sh)``, ``Wq`` and ``Bq`` as floats.
+QuantLayer = tuple[FloatArray, FloatArray, FloatArray, NDArray[np.int64], int]
+
+
 def quantize(net: PolicyNet, cal: Calibration) -> ArrayDict:
     """The int8 arrays of ``net``'s current weights on ``cal`` (the format :mod:`.int8` reads)."""
+    return quantize_layers(net, cal)[0]
+
+
+def quantize_layers(net: PolicyNet, cal: Calibration) -> tuple[ArrayDict, list[QuantLayer]]:
+    """:func:`quantize`'s arrays and each layer's :data:`QuantLayer` (for :meth:`.int8.Int8Policy.requantized`,
+    which fuses them without reading the arrays back). The arrays are new but for ``signals/step`` and
+    ``predictions/step``, which are ``cal``'s own."""
     join, layers, steps = prediction_layer(net), _weights(net), [cal.signal_step, *cal.hidden_steps]
     if join >= 0:
         steps[join] = np.concatenate((steps[join], cal.prediction_step))
@@ -375,13 +406,15 @@ def quantize(net: PolicyNet, cal: Calibration) -> ArrayDict:
         "signals/step": cal.signal_step,
         "predictions/step": cal.prediction_step,
     }
+    built: list[QuantLayer] = []
     for i, (w, b) in enumerate(layers):
         out = cal.hidden_steps[i] if i < len(layers) - 1 else None
-        wq, bq, scale, mult, sh = _layer(w, b, steps[i], cal.mean_inputs[i], cal.mean_codes[i], out)
+        wq, bq, scale, mult, sh = layer = _layer(w, b, steps[i], cal.mean_inputs[i], cal.mean_codes[i], out)
+        built.append(layer)
         arrays[f"layer{i}/weight_q"], arrays[f"layer{i}/bias_q"] = wq.astype(np.int8), bq.astype(np.int32)
         arrays[f"layer{i}/acc_scale"] = scale
         if out is None:
             arrays[f"layer{i}/dequant"] = scale.astype(np.float32)
         else:
             arrays[f"layer{i}/multiplier"], arrays[f"layer{i}/shift"] = mult, np.array([sh], dtype=np.int64)
-    return arrays
+    return arrays, built
