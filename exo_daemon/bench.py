@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from exo_daemon.config import Config, default_config
-from exo_daemon.daemon.rt import single_threaded_math
+from exo_daemon.daemon.rt import flushed_denormals, single_threaded_math
 from exo_daemon.pipeline import Pipeline
 from exo_daemon.sample_set import SampleSet
 
@@ -56,6 +56,7 @@ def _time(fn: Callable[[int], object], n: int) -> list[float]:
     return out
 
 
+@flushed_denormals()
 def run_bench(config: Config | None = None, n: int = 2000, warmup: int = 300) -> dict[str, Any]:
     """Measure every stage; returns the JSON document ``exo-daemon bench --json`` writes."""
     config = config or default_config()
@@ -129,6 +130,7 @@ def _busy(stop_at: float, cpu: int | None) -> None:  # pragma: no cover - runs i
         x += 1
 
 
+@flushed_denormals()
 def run_realtime(seconds: float, loaded: bool, probe_samples: int = 0) -> dict[str, Any]:
     """The daemon's real 33 Hz loop with learning on simulated nodes and real Zenoh (docs/method.md §8).
 

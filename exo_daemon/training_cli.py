@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from exo_daemon.config import ConfigError, to_mapping
+from exo_daemon.daemon.rt import flushed_denormals
 
 MODEL_SUFFIX = ".safetensors"
 
@@ -51,6 +52,7 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
+@flushed_denormals()
 def run_train(args: argparse.Namespace) -> int:
     """Train and write the model the arguments describe."""
     from exo_daemon.evaluation import cli as eval_cli

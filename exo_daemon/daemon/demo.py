@@ -36,7 +36,7 @@ from firmware_sim.sender import send_ticks
 from firmware_sim.session import sim_session
 
 from .clock import RealClock
-from .rt import configure_realtime
+from .rt import configure_realtime, flushed_denormals
 from .service import Daemon
 
 log = logging.getLogger(__name__)
@@ -220,6 +220,7 @@ def warm_up(rig: SimRig, seconds: float, participant: int) -> dict[str, Any]:
     }
 
 
+@flushed_denormals()
 def run_demo(
     seconds: float = 60.0,
     json_path: str | None = None,

@@ -4,7 +4,7 @@ docs/method.md §8: ``SCHED_FIFO`` fails with EPERM on kernels with RT group sch
 CAP_SYS_NICE / RLIMIT_RTPRIO), so every step is optional and degrades with one log line, never an
 exception. ``gc.freeze()`` after start-up moves the long-lived objects out of the collector's reach so
 its pauses stay short (docs/method.md §8, allocation and the garbage collector). :func:`single_threaded_math`
-gives torch and every BLAS library one thread.
+gives torch and every BLAS library one thread; :func:`flushed_denormals` flushes subnormal floats to zero.
 
 Affinity and scheduling policy are per thread on Linux: both apply to the calling thread, and threads it
 starts later inherit them. ``isolate=True`` (call it from the loop thread once the CAN notifier, the Zenoh
@@ -15,12 +15,16 @@ particular then puts the mode on the wire while the loop goes on to learn (end-t
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import gc
 import logging
 import os
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass, field
+
+import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -121,6 +125,31 @@ def single_threaded_math() -> None:
 
     torch.set_num_threads(1)
     threadpool_limits(limits=1)
+
+
+def denormals_flushed() -> bool:
+    """Whether the calling thread flushes subnormal float results to zero (a float32 probe)."""
+    return bool(np.multiply(np.float32(2e-38), np.float32(0.25)) == 0.0)
+
+
+@contextlib.contextmanager
+def flushed_denormals() -> Iterator[bool]:
+    """Flush subnormal floats to zero (x86 FTZ/DAZ, ``torch.set_flush_denormal``) in the calling thread.
+
+    A float32 below 1.18e-38 costs x86 a microcode assist on every operation that makes or reads it.
+    GVF traces decay by γλ a tick and Adam's moments by β an update wherever a feature or a weight goes
+    unused, so without this the TOTD weight update ran about half its time on such values
+    (docs/method.md §8). Results differ only where a value would have been below 1.18e-38. Yields False
+    where the CPU has no such mode. The previous mode is restored on exit; usable as a decorator.
+    """
+    import torch
+
+    before = denormals_flushed()
+    on = bool(torch.set_flush_denormal(True))
+    try:
+        yield on
+    finally:
+        torch.set_flush_denormal(before)
 
 
 M_ARENA_MAX = -8  # glibc mallopt parameter (malloc.h)

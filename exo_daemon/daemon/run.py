@@ -23,7 +23,7 @@ from exo_daemon.zenoh_link.session import ZenohLinkError, open_session
 
 from .checkpoint import CheckpointStore
 from .clock import RealClock, VirtualClock
-from .rt import configure_realtime, freeze_gc, limit_malloc_arenas, single_threaded_math
+from .rt import configure_realtime, flushed_denormals, freeze_gc, limit_malloc_arenas, single_threaded_math
 from .sdnotify import Notifier
 from .service import Daemon, state_directory
 
@@ -64,6 +64,7 @@ def wait_for_bus(
     return not stop.is_set()
 
 
+@flushed_denormals()
 def run_service(config_path: str, init: str | None = None) -> int:
     """Run until SIGTERM/SIGINT. Exit codes: 0 clean stop, 2 bad config, 3 Zenoh could not start.
 
@@ -169,6 +170,7 @@ def replay_log(
         return 2
 
 
+@flushed_denormals()
 def _replay_lockstep(config: Config, log_path: str, json_path: str | None) -> int:
     single_threaded_math()
     core = IngestCore(config)

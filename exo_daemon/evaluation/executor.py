@@ -26,6 +26,8 @@ from typing import Any, TypeVar
 
 from tqdm import tqdm
 
+from exo_daemon.daemon.rt import flushed_denormals
+
 T = TypeVar("T")
 R = TypeVar("R")
 Results = tuple[dict[int, Any], dict[int, str]]
@@ -43,8 +45,14 @@ def _init_worker(shared: Any) -> None:
     _SHARED = shared
 
 
+def _run_task(fn: Callable[[Any, Any], Any], task: Any, shared: Any) -> Any:
+    """One task as the daemon's loop computes: subnormals flushed (:func:`~exo_daemon.daemon.rt.flushed_denormals`)."""
+    with flushed_denormals():
+        return fn(task, shared)
+
+
 def _call(fn: Callable[[Any, Any], Any], task: Any) -> Any:
-    return fn(task, _SHARED)
+    return _run_task(fn, task, _SHARED)
 
 
 def _error(err: BaseException) -> str:
@@ -96,7 +104,7 @@ def _collect(finished: Iterable[tuple[int, Callable[[], Any]]], report: Report) 
 
 
 def _run_here(fn: Callable[[T, Any], R], tasks: Sequence[T], shared: Any, report: Report) -> Results:
-    return _collect(((i, partial(fn, task, shared)) for i, task in enumerate(tasks)), report)
+    return _collect(((i, partial(_run_task, fn, task, shared)) for i, task in enumerate(tasks)), report)
 
 
 def _run_local(
@@ -116,7 +124,7 @@ def _run_dask(
 
     with Client(address, timeout="30s") as client:
         data = client.scatter(shared, broadcast=True) if shared is not None else None
-        futures = [client.submit(fn, task, data, pure=False) for task in tasks]
+        futures = [client.submit(_run_task, fn, task, data, pure=False) for task in tasks]
         index = {f.key: i for i, f in enumerate(futures)}
         return _collect(((index[f.key], f.result) for f in dask_completed(futures)), report)
 

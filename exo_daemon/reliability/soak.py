@@ -32,6 +32,7 @@ import numpy as np
 
 from exo_daemon.daemon.checkpoint import CheckpointStore
 from exo_daemon.daemon.demo import SimRig
+from exo_daemon.daemon.rt import flushed_denormals
 from exo_daemon.daemon.service import CheckpointWriter
 from exo_daemon.decision import Decision
 
@@ -151,6 +152,7 @@ def _other_core() -> tuple[int | None, int | None]:
     return (cpus[0], cpus[-1]) if len(cpus) > 1 else (None, None)
 
 
+@flushed_denormals()
 def run_soak(minutes: float, seed: int = 0, busy: bool = True) -> dict[str, Any]:
     """Run the soak for ``minutes`` of real time; the figures as a JSON-able dict."""
     from exo_daemon.daemon.rt import limit_malloc_arenas, move_other_threads, single_threaded_math

@@ -11,10 +11,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from exo_daemon.config import GVFGroup
 from exo_daemon.daemon import rt
-from exo_daemon.daemon.rt import configure_realtime, freeze_gc
+from exo_daemon.daemon.rt import configure_realtime, denormals_flushed, flushed_denormals, freeze_gc
+from exo_daemon.gvf import GVFBank
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -129,6 +132,38 @@ print(json.dumps({"torch": torch.get_num_threads(), "pools": [p["num_threads"] f
     got = _child(code)
     assert isinstance(got, dict)
     assert got["torch"] == 1 and got["pools"] and set(got["pools"]) == {1}
+
+
+def test_flushed_denormals_zeroes_subnormal_results_and_restores_the_mode() -> None:
+    tiny = np.float32(2e-38)  # normal; a quarter of it is not (float32's smallest normal: 1.18e-38)
+    assert not denormals_flushed() and np.multiply(tiny, np.float32(0.25)) > 0
+    with flushed_denormals() as on:
+        if not on:
+            pytest.skip("this CPU has no flush-to-zero mode")
+        assert np.multiply(tiny, np.float32(0.25)) == 0 and denormals_flushed()
+        with flushed_denormals():
+            pass
+        assert denormals_flushed()  # a nested use restores the outer one's mode, not the default
+    assert not denormals_flushed() and np.multiply(tiny, np.float32(0.25)) > 0
+
+
+def test_gvf_traces_hold_no_subnormals_when_flushed() -> None:
+    """The TOTD trace decays by γλ a step where a feature is inactive: without the flush it goes subnormal."""
+    group = GVFGroup(gamma=0.5, lambda_=0.5, alpha=0.1)  # γλ = 0.25: 0.25**64 < 1.18e-38
+
+    def subnormal_traces() -> int:
+        bank = GVFBank(400, 4, 2, (group,), np.float32)
+        z = np.array([0.3, 0.7])
+        for k in range(120):
+            bank.update(np.arange(4) + 4 * (k % 100), z)  # each feature active once, then decaying
+        e = bank.groups[0].e
+        return int(((e != 0) & (np.abs(e) < np.finfo(np.float32).tiny)).sum())
+
+    assert subnormal_traces() > 0
+    with flushed_denormals() as on:
+        if not on:
+            pytest.skip("this CPU has no flush-to-zero mode")
+        assert subnormal_traces() == 0
 
 
 def test_malloc_arenas_are_capped_on_glibc() -> None:

@@ -12,6 +12,7 @@ import yaml
 
 from exo_daemon.cli import main
 from exo_daemon.config import config_from_dict, to_mapping
+from exo_daemon.daemon.rt import denormals_flushed
 from exo_daemon.evaluation.executor import run_tasks
 
 SMALL = {"skc": {"prototypes": 300, "active": [30, 10]}, "learner": {"requantize_every": 50}}
@@ -22,6 +23,11 @@ def scaled_sum(task: int, shared: dict[str, np.ndarray]) -> float:
     if task == 3:
         raise ValueError("task three is bad")
     return float(task * shared["x"].sum())
+
+
+def flushing(task: int, shared: object) -> bool:
+    """Whether the thread running this task flushes subnormals to zero."""
+    return denormals_flushed()
 
 
 @pytest.fixture(scope="module")
@@ -65,3 +71,11 @@ def test_eval_lopo_on_a_dask_cluster_equals_local_processes(tmp_path: Path, sche
     for r in (a, b):
         r.pop("meta")
     assert a == b
+
+
+def test_every_executor_runs_its_tasks_with_subnormals_flushed_as_the_loop_does(scheduler: str) -> None:
+    assert not denormals_flushed()  # pytest's own thread: IEEE gradual underflow
+    for kwargs in ({"jobs": 1}, {"jobs": 2}, {"scheduler": scheduler}):
+        done, failed = run_tasks(flushing, [0, 1], None, **kwargs)  # type: ignore[arg-type]
+        assert done == {0: True, 1: True} and not failed, kwargs
+    assert not denormals_flushed()  # the in-process run restored the caller's mode
