@@ -136,6 +136,20 @@ class Pipeline:
         self._last = sensed
         return sensed
 
+    def warm(self) -> None:
+        """Run the stages of :meth:`infer` that read without writing (SKC, V', the windows, every int8
+        net) on the last tick's inputs and discard the results: their code and data are back in the CPU's
+        caches when the next tick needs them (docs/method.md §9). Changes nothing; a no-op before the
+        first tick."""
+        last = self._last
+        if last is None:
+            return
+        self.gvfs.values(self.coder.active(last.state))
+        if self.uses_windows and not self.windows.empty:
+            self.windows.current()
+        for unit in self.policies.values():
+            unit.int8.logits(*last.inputs(unit))
+
     def infer(self, sample_set: SampleSet) -> TickResult:
         """:meth:`sense` (the GVFs' TOTD step left pending), then decide with every int8 policy."""
         sensed = self.sense(sample_set)

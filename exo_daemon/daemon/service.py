@@ -455,7 +455,8 @@ class Daemon:
                 on_tick(k, t, d)
 
         self._in_loop = True
-        prepare = self._prepare if hasattr(self.ingest, "drain") else None
+        ahead = hasattr(self.ingest, "drain") or self.config.loop.warm_up
+        prepare = self._prepare if ahead else None
         try:
             self.loop.run(
                 timed_tick, stop=stop, n_ticks=n_ticks, prepare=prepare, prepare_s=self.config.loop.prepare_s
@@ -465,12 +466,21 @@ class Daemon:
         return self.loop.stats.summary()
 
     def _prepare(self) -> None:
-        """Before the deadline: decode the frames received so far (never raises into the loop)."""
-        try:
-            self.ingest.drain()  # type: ignore[attr-defined]
-        except Exception as err:
-            self.counters.tick_errors += 1
-            log.exception("ingest drain failed before a tick: %s", err)
+        """Before the deadline: decode the frames received so far, then (``loop.warm_up``) run the
+        tick's read-only inference stages once on the last inputs (:meth:`Pipeline.warm`), so the tick
+        finds them in the CPU's caches (docs/method.md §9). Never raises into the loop."""
+        if hasattr(self.ingest, "drain"):
+            try:
+                self.ingest.drain()
+            except Exception as err:
+                self.counters.tick_errors += 1
+                log.exception("ingest drain failed before a tick: %s", err)
+        if self.config.loop.warm_up:
+            try:
+                self.pipeline.warm()
+            except Exception as err:
+                self.counters.tick_errors += 1
+                log.exception("cache warm-up failed before a tick: %s", err)
 
     def close(self) -> None:
         """STOPPING, final checkpoint, then release the bus."""

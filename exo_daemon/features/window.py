@@ -68,6 +68,11 @@ class WindowFeatures:
         self._newest = 0
         self._filled = False
 
+    @property
+    def empty(self) -> bool:
+        """True before the first state (and after :meth:`reset`)."""
+        return not self._filled
+
     def reset(self) -> None:
         """Forget the past: the next state pads every window (a new recording)."""
         self._filled = False
@@ -85,6 +90,15 @@ class WindowFeatures:
         np.abs(state - previous, out=self._steps[i])
         self._steps[i + L] = self._steps[i]
         self._ring[i] = self._ring[i + L] = state
+        return self.current()
+
+    def current(self) -> FloatArray:
+        """The features of the windows ending with the newest state (a new array), adding nothing.
+
+        ValueError before the first state."""
+        if self.empty:
+            raise ValueError("no state yet: the windows are empty")
+        L, i = self._length, self._newest
         v, steps, last = self._ring[i : i + L], self._steps[i : i + L], self._last
         mean = np.cumsum(v, axis=0)[last] * self._inv_w  # [windows, n]
         spread = (self._inside[:, None] @ np.square(v[None] - mean[:, None]))[:, 0]  # Σ over each window

@@ -106,6 +106,10 @@ class GVFBank:
             self._pending = (active, np.array(z, dtype=np.float64))
         return self._pred * self.scale
 
+    def values(self, active: NDArray[np.int64]) -> NDArray[np.float64]:
+        """What :meth:`predict` would return for x' = ``active`` now, with nothing changed or left pending."""
+        return np.concatenate([self._value(g.w, active) for g in self.groups]) * self.scale
+
     def learn(self) -> None:
         """The rest of the pending TOTD step (δ, e, W, V_old) for every GVF; nothing if none is pending."""
         if self._pending is None:

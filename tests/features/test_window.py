@@ -67,3 +67,22 @@ def test_bad_window_is_refused() -> None:
         WindowFeatures(2, ())
     with pytest.raises(ValueError, match="window"):
         window_features(np.zeros((3, 2)), 0)
+
+
+def test_current_repeats_the_last_features_and_adds_no_state() -> None:
+    """``current()`` (the cache warm-up, docs/method.md §9) gives the newest features again and changes
+    nothing: a ring asked between every state gives the same stream as one never asked."""
+    rng = np.random.default_rng(11)
+    states = rng.uniform(0, 1, size=(120, 3))
+    asked, plain = WindowFeatures(3, (3, 10, 33)), WindowFeatures(3, (3, 10, 33))
+    assert asked.empty
+    with pytest.raises(ValueError, match="no state yet"):
+        asked.current()
+    for t, s in enumerate(states):
+        got, ref = asked(s), plain(s)
+        assert got.tobytes() == ref.tobytes()
+        again = asked.current()
+        assert again.tobytes() == got.tobytes() and again is not got
+        np.testing.assert_allclose(again[:3], literal(states, t, 3)[:3], atol=1e-12)
+    asked.reset()
+    assert asked.empty

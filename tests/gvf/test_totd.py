@@ -193,3 +193,27 @@ def test_a_pending_step_is_learned_before_the_next_prediction() -> None:
     lazy.learn()
     np.testing.assert_array_equal(lazy.groups[0].w, eager.groups[0].w)
     assert np.abs(eager.groups[0].w).max() > 1e-3
+
+
+def test_values_is_the_prediction_without_its_side_effects() -> None:
+    """``values(x')`` equals what ``predict`` returns for x' and leaves no step pending: a bank asked
+    between every transition learns the same weights as one never asked."""
+    rng = np.random.default_rng(12)
+    F, n_active, n_sig = 50, 5, 3
+    groups = (GVFGroup(0.9, 0.6, 0.2), GVFGroup(0.5, 0.9, 0.4))
+    asked, plain = GVFBank(F, n_active, n_sig, groups), GVFBank(F, n_active, n_sig, groups)
+    for _ in range(120):
+        a = np.sort(rng.choice(F, n_active, replace=False))
+        z = rng.random(n_sig)
+        peek = asked.values(a)
+        assert not asked.pending
+        pred = asked.predict(a, z)
+        np.testing.assert_array_equal(peek, pred)
+        np.testing.assert_array_equal(pred, plain.predict(a, z))
+        asked.learn()
+        asked.values(a)
+        plain.learn()
+        for g_a, g_p in zip(asked.groups, plain.groups, strict=True):
+            np.testing.assert_array_equal(g_a.w, g_p.w)
+            np.testing.assert_array_equal(g_a.e, g_p.e)
+    assert np.abs(plain.groups[0].w).max() > 1e-3 and asked.steps == plain.steps == 119

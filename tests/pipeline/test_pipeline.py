@@ -77,3 +77,27 @@ def test_infer_leaves_the_gvf_weights_alone_until_learn_gvfs() -> None:
     pipe.learn_gvfs()
     assert not pipe.gvfs.pending and not np.array_equal(pipe.gvfs.groups[0].w, before)
     assert pipe.gvfs.steps == len(sets) - 1
+
+
+def test_warm_changes_nothing() -> None:
+    """:meth:`Pipeline.warm` (the loop's cache warm-up, docs/method.md §9) between every tick of a
+    learning run leaves every output and the whole learned state bit for bit as without it."""
+    config = config_from_dict({**SMALL, "policy": {"net": "windowed_latent_gvf", "windows": [3, 10]}})
+    sets, labels = synthetic_stream(config, 150, seed=5)
+    warmed, plain = Pipeline(config, nets=("latent_gvf",)), Pipeline(config, nets=("latent_gvf",))
+    warmed.warm()  # before the first tick: nothing to warm, and no error
+    for i, s in enumerate(sets):
+        label = labels[i] if i % 3 else None
+        a, b = warmed.step(s, label), plain.step(s, label)
+        for xa, xb in zip((a.state, a.predictions, *a.net_probs.values()),
+                          (b.state, b.predictions, *b.net_probs.values()), strict=True):  # fmt: skip
+            assert xa.tobytes() == xb.tobytes()
+        warmed.warm()
+        if i == 75:
+            warmed.start_recording()  # windows empty again: warm skips them
+            plain.start_recording()
+            warmed.warm()
+    sa, sb = warmed.state_arrays(), plain.state_arrays()
+    assert sa.keys() == sb.keys()
+    assert all(np.asarray(sa[k]).tobytes() == np.asarray(sb[k]).tobytes() for k in sa)
+    assert warmed.policies["windowed_latent_gvf"].learner.updates > 50
