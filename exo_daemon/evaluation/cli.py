@@ -22,6 +22,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from exo_daemon.config import Config, ConfigError, digest, load_config, packaged_config
 
 from . import sources, variant
@@ -144,7 +147,10 @@ def add_baselines(out: Path, args: argparse.Namespace) -> dict[str, Any]:
     label streams of the run's own sources; returns the ``meta.baselines_added_by`` entry.
 
     The baselines read labels only, so the nets need not run again. Refused (:class:`.sources.SourceError`)
-    unless the config digest, the scenario and every rebuilt stream's length equal the run's ``meta``.
+    unless the scenario and every rebuilt stream's length equal the run's ``meta``, and either the config
+    digest is the run's or (a run of older code, whose config had other keys) every rebuilt stream holds,
+    per terrain, as many labelled ticks as the rows of the run's own prequential confusion matrices
+    (:func:`_check_label_counts`).
     """
     import json
 
@@ -156,10 +162,7 @@ def add_baselines(out: Path, args: argparse.Namespace) -> dict[str, Any]:
     except (OSError, ValueError, KeyError) as err:
         raise sources.SourceError(f"cannot read {out / 'report.json'}: {err}") from None
     config = _config(args)
-    if digest(config) != meta.get("config_digest"):
-        raise sources.SourceError(
-            f"config digest {digest(config)} is not the run's {meta.get('config_digest')}: pass its --config"
-        )
+    same_config = digest(config) == meta.get("config_digest")
     if args.dataset == "synthetic" and meta.get("scenario") not in (None, args.scenario):
         raise sources.SourceError(f"--scenario {args.scenario}: the run walked {meta['scenario']!r}")
     data = args.data or meta.get("data") or ""
@@ -178,14 +181,42 @@ def add_baselines(out: Path, args: argparse.Namespace) -> dict[str, Any]:
             raise sources.SourceError(
                 f"{f.name}: the rebuilt stream has {labels.size} ticks, the run {d['n_steps']} (meta {want})"
             )
+        if not same_config:
+            _check_label_counts(d, labels, len(config.terrains), f.name, digest(config), meta)
         d["baselines"] = prequential_baselines(labels, len(config.terrains), config.loop.rate_hz)
         f.write_text(to_json(d), encoding="utf-8")
+    check = (
+        "lengths checked against meta.steps"
+        if same_config
+        else "config digest differs from the run's; lengths checked against meta.steps and per-terrain "
+        "label counts against each net's prequential confusion matrix"
+    )
     return {
         "code_commit": _git_commit(),
         "command": "exo-daemon eval --rebuild --add-baselines",
-        "note": "computed after the nets' run from the same label streams (lengths checked against "
-        "meta.steps); the nets were not re-run",
+        "note": f"computed after the nets' run from the same label streams ({check}); the nets were not re-run",
     }
+
+
+def _check_label_counts(
+    d: dict[str, Any],
+    labels: NDArray[np.int64],
+    n_terrains: int,
+    name: str,
+    config_digest: str,
+    meta: dict[str, Any],
+) -> None:
+    """SourceError unless ``labels`` has, per terrain, the labelled ticks of every row sum of the run's
+    prequential confusion matrices in ``d`` (each labelled tick is one entry of each)."""
+    counts = np.bincount(labels[labels >= 0], minlength=n_terrains).tolist()
+    rows = [
+        np.asarray(v.get("confusion_prequential", []), dtype=np.int64) for v in d.get("nets", {}).values()
+    ]
+    if not rows or any(r.shape != (n_terrains, n_terrains) or r.sum(axis=1).tolist() != counts for r in rows):
+        raise sources.SourceError(
+            f"config digest {config_digest} is not the run's {meta.get('config_digest')} and {name}: the "
+            f"rebuilt stream's labels per terrain {counts} are not the run's: pass its --config"
+        )
 
 
 def rebuild(out: Path, baselines: dict[str, Any] | None = None) -> int:

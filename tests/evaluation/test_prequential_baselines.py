@@ -158,3 +158,26 @@ def test_small_prequential_run_reports_the_baselines(tmp_path: Path) -> None:
     short = [*common[:-1], str(STEPS - 10), "--rebuild", "--add-baselines"]
     assert main(short) == 2
     assert main([*common, "--add-baselines"]) == 2  # only with --rebuild
+
+    # a run of older code, whose config had other keys (another digest): accepted when every rebuilt
+    # stream holds, per terrain, the run's confusion-matrix row sums; refused when one differs
+    def older_digest() -> None:
+        rep = json.loads((out / "report.json").read_text())
+        rep["meta"]["config_digest"] = "0" * 64
+        (out / "report.json").write_text(json.dumps(rep))
+
+    older_digest()
+    assert main([*common, "--rebuild", "--add-baselines"]) == 0
+    again = json.loads((out / "report.json").read_text())
+    assert again["baselines"] == data["baselines"]
+    assert "per-terrain label counts" in again["meta"]["baselines_added_by"]["note"]
+    first = sorted((out / "participants").glob("*.json"))[0]
+    d = json.loads(first.read_text())
+    conf = d["nets"]["control"]["confusion_prequential"]
+    walked = [r for r, row in enumerate(conf) if sum(row) > 0]
+    col = next(c for c, v in enumerate(conf[walked[0]]) if v > 0)
+    conf[walked[0]][col] -= 1  # one tick's label moved to another terrain's row
+    conf[(walked[0] + 1) % len(conf)][col] += 1
+    first.write_text(json.dumps(d))
+    older_digest()
+    assert main([*common, "--rebuild", "--add-baselines"]) == 2
