@@ -162,7 +162,8 @@ def add_baselines(out: Path, args: argparse.Namespace) -> dict[str, Any]:
     except (OSError, ValueError, KeyError) as err:
         raise sources.SourceError(f"cannot read {out / 'report.json'}: {err}") from None
     config = _config(args)
-    same_config = digest(config) == meta.get("config_digest")
+    config_digest = digest(config)
+    same_config = config_digest == meta.get("config_digest")
     if args.dataset == "synthetic" and meta.get("scenario") not in (None, args.scenario):
         raise sources.SourceError(f"--scenario {args.scenario}: the run walked {meta['scenario']!r}")
     data = args.data or meta.get("data") or ""
@@ -182,7 +183,7 @@ def add_baselines(out: Path, args: argparse.Namespace) -> dict[str, Any]:
                 f"{f.name}: the rebuilt stream has {labels.size} ticks, the run {d['n_steps']} (meta {want})"
             )
         if not same_config:
-            _check_label_counts(d, labels, len(config.terrains), f.name, digest(config), meta)
+            _check_label_counts(d, labels, len(config.terrains), f.name, config_digest, meta)
         d["baselines"] = prequential_baselines(labels, len(config.terrains), config.loop.rate_hz)
         f.write_text(to_json(d), encoding="utf-8")
     check = (
