@@ -7,6 +7,7 @@ microseconds (p50/p99) unless named otherwise.
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import json
 import resource
@@ -20,6 +21,7 @@ import torch
 
 from exo_daemon.config import Config, default_config
 from exo_daemon.daemon.rt import flushed_denormals, single_threaded_math
+from exo_daemon.model import PAPER_MODEL, apply_model, load_model
 from exo_daemon.pipeline import Pipeline
 from exo_daemon.sample_set import SampleSet
 
@@ -57,12 +59,34 @@ def _time(fn: Callable[[int], object], n: int) -> list[float]:
 
 
 @flushed_denormals()
-def run_bench(config: Config | None = None, n: int = 2000, warmup: int = 300) -> dict[str, Any]:
-    """Measure every stage; returns the JSON document ``exo-daemon bench --json`` writes."""
+def _started(config: Config, init: str) -> Pipeline:
+    """A pipeline as the daemon starts it: from the model ``init`` (docs/models.md), or untrained."""
+    pipe = Pipeline(config)
+    if init:
+        apply_model(pipe, load_model(init))
+    return pipe
+
+
+def _learn_throughput(pipe: Pipeline, sets: list[SampleSet], labels: list[int], warmup: int) -> float:
+    """Ticks per second with a label on every tick, after ``warmup`` such ticks."""
+    for i in range(warmup):
+        pipe.step(sets[i], labels[i])
+    t0 = time.perf_counter()
+    for i in range(warmup, len(sets)):
+        pipe.step(sets[i], labels[i])
+    return (len(sets) - warmup) / (time.perf_counter() - t0)
+
+
+def run_bench(
+    config: Config | None = None, n: int = 2000, warmup: int = 300, init: str = PAPER_MODEL
+) -> dict[str, Any]:
+    """Measure every stage of a pipeline started from ``init`` (empty: untrained); returns the JSON
+    document ``exo-daemon bench --json`` writes. ``learn_untrained`` is the throughput with learning of
+    an untrained start, whose nets learn every layer (docs/method.md §5)."""
     config = config or default_config()
     single_threaded_math()
     sets, labels = synthetic_stream(config, warmup + n)
-    pipe = Pipeline(config)
+    pipe = _started(config, init)
     for i in range(warmup):  # warm-up: fill the GVFs, the replay buffer, the caches
         pipe.step(sets[i], labels[i])
     gc.collect()
@@ -94,10 +118,16 @@ def run_bench(config: Config | None = None, n: int = 2000, warmup: int = 300) ->
     for i, s in enumerate(stream):
         pipe.step(s, labels[warmup + i])
     learn = n / (time.perf_counter() - t0)
+    untrained = _learn_throughput(Pipeline(config), sets, labels, warmup) if init else learn
     gc.unfreeze()
     return {
+        "init": init,
         "stages_us": {k: _percentiles(stages[k]) for k in STAGES},
-        "throughput_ticks_per_s": {"no_learn": round(no_learn, 1), "learn": round(learn, 1)},
+        "throughput_ticks_per_s": {
+            "no_learn": round(no_learn, 1),
+            "learn": round(learn, 1),
+            "learn_untrained": round(untrained, 1),
+        },
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
     }
 
@@ -108,7 +138,11 @@ def format_table(result: dict[str, Any]) -> str:
     for k, v in result["stages_us"].items():
         lines.append(f"{k:<18}{v['p50']:>10.1f}{v['p99']:>10.1f}")
     tp = result["throughput_ticks_per_s"]
-    lines.append(f"throughput: {tp['no_learn']:.0f} ticks/s without learning, {tp['learn']:.0f} with")
+    lines.append(f"started from: {result['init'] or 'nothing (untrained)'}")
+    lines.append(
+        f"throughput: {tp['no_learn']:.0f} ticks/s without learning, {tp['learn']:.0f} with "
+        f"({tp['learn_untrained']:.0f} with learning from an untrained start)"
+    )
     lines.append(f"peak RSS: {result['peak_rss_mb']:.1f} MB")
     for key in ("e2e_ms", "realtime"):
         if key in result:
@@ -131,8 +165,11 @@ def _busy(stop_at: float, cpu: int | None) -> None:  # pragma: no cover - runs i
 
 
 @flushed_denormals()
-def run_realtime(seconds: float, loaded: bool, probe_samples: int = 0) -> dict[str, Any]:
-    """The daemon's real 33 Hz loop with learning on simulated nodes and real Zenoh (docs/method.md §8).
+def run_realtime(
+    seconds: float, loaded: bool, probe_samples: int = 0, init: str = PAPER_MODEL
+) -> dict[str, Any]:
+    """The daemon's real 33 Hz loop with learning on simulated nodes and real Zenoh (docs/method.md §8),
+    started from the model ``init`` (``policy.init``; empty: untrained).
 
     ``loaded``: a busy process is pinned to the core the loop is not on. ``probe_samples``: a Zenoh
     subscriber in another process receives that many mode samples; their age since tick start is
@@ -152,7 +189,12 @@ def run_realtime(seconds: float, loaded: bool, probe_samples: int = 0) -> dict[s
     from exo_daemon.zenoh_link.protocol import Keys, decode_mode
 
     single_threaded_math()
-    rig = SimRig(seconds, premade=True)
+    base = default_config()
+    rig = SimRig(
+        seconds,
+        premade=True,
+        config=dataclasses.replace(base, policy=dataclasses.replace(base.policy, init=init)),
+    )
     cpus = sorted(os.sched_getaffinity(0))
     loop_cpu, other_cpu = (cpus[0], cpus[-1]) if len(cpus) > 1 else (cpus[0], None)
     load = None
@@ -217,12 +259,17 @@ def run_realtime(seconds: float, loaded: bool, probe_samples: int = 0) -> dict[s
     return out
 
 
-def run_full_bench(config: Config | None = None, n: int = 2000, realtime_s: float = 120.0) -> dict[str, Any]:
-    """Core stages, then (``realtime_s`` > 0) the end-to-end latency and the real-time runs."""
-    result = run_bench(config, n=n)
+def run_full_bench(
+    config: Config | None = None, n: int = 2000, realtime_s: float = 120.0, init: str = PAPER_MODEL
+) -> dict[str, Any]:
+    """Core stages, then (``realtime_s`` > 0) the end-to-end latency and the real-time runs, each
+    started from the model ``init`` (empty: untrained)."""
+    result = run_bench(config, n=n, init=init)
     if realtime_s > 0:
-        idle = run_realtime(realtime_s, loaded=False, probe_samples=min(2000, int(realtime_s * 30)))
-        loaded = run_realtime(realtime_s, loaded=True)
+        idle = run_realtime(
+            realtime_s, loaded=False, probe_samples=min(2000, int(realtime_s * 30)), init=init
+        )
+        loaded = run_realtime(realtime_s, loaded=True, init=init)
         result["e2e_ms"] = {k: idle["e2e_ms"][k] for k in ("p50", "p99")}
         result["realtime"] = {
             "seconds": realtime_s,

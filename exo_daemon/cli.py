@@ -17,7 +17,18 @@ def _bench(args: argparse.Namespace) -> int:
     except ConfigError as err:
         print(f"exo-daemon bench: {args.config}: {err}", file=sys.stderr)
         return 2
-    result = run_full_bench(config, n=args.ticks, realtime_s=args.realtime_seconds)
+    from exo_daemon.model import PAPER_MODEL, ModelError
+
+    init = (
+        args.init
+        if args.init is not None
+        else (config.policy.init or (PAPER_MODEL if not args.config else ""))
+    )
+    try:
+        result = run_full_bench(config, n=args.ticks, realtime_s=args.realtime_seconds, init=init)
+    except ModelError as err:
+        print(f"exo-daemon bench: --init {init}: {err}", file=sys.stderr)
+        return 2
     print(format_table(result))
     if args.json:
         write_json(result, args.json)
@@ -101,6 +112,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH", help="also write the figures as JSON to PATH")
     p.add_argument("--config", metavar="PATH", help="a config file instead of the packaged default")
     p.add_argument("--ticks", type=int, default=2000, help="timed ticks per stage (default 2000)")
+    p.add_argument(
+        "--init",
+        metavar="MODEL",
+        help="start from this model, as a device does (default: the config's policy.init; with the packaged "
+        "config, the shipped packaged:paper_synthetic the demo starts from); '' starts untrained",
+    )
     p.add_argument(
         "--realtime-seconds",
         type=float,

@@ -29,6 +29,8 @@ FORMAT = "exo-daemon-model/1"
 PACKAGED_PREFIX = "packaged:"
 #: Shipped models (``exo_daemon/models/<name>.safetensors``): what each was trained on is in its header.
 PACKAGED_MODELS = ("paper_synthetic", "hugadb_acc_emg")
+#: The shipped paper-montage model (trained on simulated participants): the demo and the benchmark start from it.
+PAPER_MODEL = "packaged:paper_synthetic"
 SIMULATED = "synthetic"
 
 
@@ -53,8 +55,10 @@ def shaping_digest(config: Config) -> str:
     """Digest of what fixes the learned arrays' meaning: montage, terrains, SKC, GVFs, the nets' shape."""
     # which net is deployed, and where a model comes from, do not change what the arrays mean
     policy = dataclasses.replace(config.policy, net="latent_gvf", init="", init_allow_simulated=False)
+    # how a model goes on learning from its user, not what its arrays are
+    learner = {k: v for k, v in to_mapping(config.learner).items() if not k.startswith("fixed_")}
     return digest({"montage": config.montage, "terrains": config.terrains, "skc": config.skc,
-                   "gvf": config.gvf, "policy": policy, "learner": config.learner})  # fmt: skip
+                   "gvf": config.gvf, "policy": policy, "learner": learner})  # fmt: skip
 
 
 def montage_header(config: Config) -> list[dict[str, Any]]:
@@ -160,6 +164,6 @@ def apply_model(pipeline: Any, model: Model, real_sensors: bool = False) -> None
     if missing:
         raise ModelError(f"model {model.path}: holds no {missing} net (it has {model.header.get('nets')})")
     try:
-        pipeline.load_state_arrays(model.arrays)
+        pipeline.start_from(model.arrays)
     except ValueError as err:
         raise ModelError(f"model {model.path}: {err}") from None

@@ -206,7 +206,9 @@ class Pipeline:
         it by one step of at most :data:`CALIBRATION_CHUNK` rows of one pass, and the build where it finishes
         quantizes on its :class:`Calibration`; the next build starts the next one (with the defaults,
         1000 rows in chunks of 250: a recalibration every 11 builds, about 0.7 s). So no tick pays for a
-        whole pass over the rows (docs/method.md §4). A first build (``version`` 0: the first after start
+        whole pass over the rows (docs/method.md §4). Where the learner keeps leading layers fixed
+        (a start from a model, docs/method.md §5), a build re-quantizes only the layers that learn and
+        advances the recalibration on every ``fixed_recalibrate_every``-th build. A first build (``version`` 0: the first after start
         or after training), ``full`` (a checkpoint restore) and a build without a calibration calibrate at
         once instead (:meth:`Int8Policy.from_float`) and drop a running recalibration.
         """
@@ -219,11 +221,15 @@ class Pipeline:
             unit.recalibration = None
             unit.int8 = Int8Policy.from_float(unit.net, buf.signals[:n], buf.predictions[:n])
         else:
-            run = unit.recalibration
-            if run is None or run.done:  # snapshots the weights, copies the rows (into the last run's)
-                rows = (buf.signals[:n], buf.predictions[:n])
-                run = unit.recalibration = CalibrationRun(unit.net, *rows, CALIBRATION_CHUNK, recycle=run)
-            unit.int8 = unit.int8.requantized(unit.net, run.advance())  # a new Calibration when it finishes
+            every = cfg.fixed_recalibrate_every if unit.learner.fixed_layers else 1
+            cal = None
+            if unit.version % every == 0:
+                run = unit.recalibration
+                if run is None or run.done:  # snapshots the weights, copies the rows (into the last run's)
+                    rows = (buf.signals[:n], buf.predictions[:n])
+                    run = unit.recalibration = CalibrationRun(unit.net, *rows, CALIBRATION_CHUNK, recycle=run)
+                cal = run.advance()  # a new Calibration when it finishes
+            unit.int8 = unit.int8.requantized(unit.net, cal)
         unit.version += 1
 
     def state_arrays(self) -> dict[str, NDArray[np.generic]]:
@@ -244,6 +250,15 @@ class Pipeline:
             out[f"policy/{name}/version"] = np.array([unit.version], dtype=np.int64)
             out.update({f"policy/{name}/{k}": v for k, v in unit.learner.state_arrays().items()})
         return out
+
+    def start_from(self, arrays: dict[str, NDArray[np.generic]]) -> None:
+        """Start from a trained model's arrays (:func:`exo_daemon.model.start_arrays`): restore them, then
+        keep each net's first ``learner.fixed_layers`` layers as trained, so that the user's selections
+        personalize the later ones (docs/method.md §5). ValueError as :meth:`load_state_arrays`, or
+        naming the key where a net has too few layers."""
+        self.load_state_arrays(arrays)
+        for unit in self.policies.values():
+            unit.learner.fix_layers(self.config.learner.fixed_layers)
 
     def load_state_arrays(self, arrays: dict[str, NDArray[np.generic]]) -> None:
         """Restore :meth:`state_arrays`; anything missing or mis-shaped raises ValueError.

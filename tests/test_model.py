@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from exo_daemon.config import packaged_config
 from exo_daemon.model import ModelError, apply_model, load_model, save_model
@@ -89,3 +90,34 @@ def test_corrupt_and_foreign_files_are_refused(tmp_path: Path) -> None:
     save_file({"a": np.zeros(2)}, str(tmp_path / "foreign.safetensors"), metadata={"header": "{}"})
     with pytest.raises(ModelError, match="not an exo-daemon-model"):
         load_model(str(tmp_path / "foreign.safetensors"))
+
+
+def test_a_model_start_keeps_the_fixed_layers_through_learning_and_checkpoints(tmp_path: Path) -> None:
+    """learner.fixed_layers applies where a pipeline starts from a model: those layers keep the model's
+    weights while the user's selections train the rest, also after a checkpoint restore; the key is
+    no part of what the model means (the shaping digest)."""
+    path = save_model(tmp_path / "m.safetensors", trained_pipeline(), {"trained_on": "hugadb"})
+    model = load_model(str(path))
+    c = config()
+    assert c.learner.fixed_layers == 1
+    pipe = Pipeline(c)
+    apply_model(pipe, model)
+    unit = pipe.policies["windowed_latent_gvf"]
+    assert unit.learner.fixed_layers == 1
+    layers = unit.net.linear_layers()
+    start = [m.weight.detach().clone() for m in layers]
+    rng = np.random.default_rng(1)
+    for t in range(40):
+        pipe.step(SampleSet.from_values(t / 33, rng.uniform(-1, 1, 20), None), int(rng.integers(0, 8)))
+    assert torch.equal(layers[0].weight, start[0]) and not torch.equal(layers[1].weight, start[1])
+    restored = Pipeline(c)
+    restored.load_state_arrays(pipe.state_arrays())
+    assert restored.policies["windowed_latent_gvf"].learner.fixed_layers == 1
+    untrained = Pipeline(c)
+    assert untrained.policies["windowed_latent_gvf"].learner.fixed_layers == 0  # no model: all layers learn
+    every = dataclasses.replace(c, learner=dataclasses.replace(c.learner, fixed_layers=0))
+    apply_model(every_pipe := Pipeline(every), model)  # the same model loads under another fixed_layers
+    assert every_pipe.policies["windowed_latent_gvf"].learner.fixed_layers == 0
+    too_many = dataclasses.replace(c, learner=dataclasses.replace(c.learner, fixed_layers=4))
+    with pytest.raises(ModelError, match=r"learner\.fixed_layers"):
+        apply_model(Pipeline(too_many), model)

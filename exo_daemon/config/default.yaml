@@ -61,6 +61,8 @@ learner:
   seed: 0
   requantize_every: 2     # updates between int8 re-quantizations (staleness vs cost: see LearnerConfig)
   calibration_samples: 1000  # replay rows an int8 recalibration uses (the whole buffer)
+  fixed_layers: 1         # started from a model: its first layers keep their weights, the rest personalize
+  fixed_recalibrate_every: 4  # then int8 builds between recalibration steps (untrained: every build)
 loop:
   rate_hz: 33.0
   spin_s: 0.0002          # busy-wait the last 0.2 ms before each deadline (lower start jitter)

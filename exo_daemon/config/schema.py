@@ -144,6 +144,13 @@ class LearnerConfig:
     is staleness, as the net keeps learning. 2 keeps agreement above 98.5 % for about 25 ms of CPU a
     second (~2.5 % of a core). A smaller calibration set saturates more held-out samples (fresh agreement
     on held-out ticks: 256 rows 98.4 %, 1000 rows 99.2 %).
+
+    ``fixed_layers``: when the pipeline starts from a trained model (``policy.init``, ``--init``, the lopo
+    ``adapted`` pass), its nets' first ``fixed_layers`` linear layers keep the model's weights and only
+    the later ones learn from the user's selections; a net that starts untrained learns every layer
+    (docs/method.md §5). Such a net's builds re-quantize only the layers that learn and advance the
+    running recalibration on every ``fixed_recalibrate_every``-th build (the CPU budget of
+    docs/method.md §4).
     """
 
     buffer_capacity: int = field(default=1000, metadata={"range": (1, 10_000_000)})
@@ -153,6 +160,8 @@ class LearnerConfig:
     seed: int = field(default=0, metadata={"range": (0, None)})
     requantize_every: int = field(default=2, metadata={"range": (1, None)})
     calibration_samples: int = field(default=1000, metadata={"range": (1, None)})
+    fixed_layers: int = field(default=1, metadata={"range": (0, None)})
+    fixed_recalibrate_every: int = field(default=4, metadata={"range": (1, None)})
 
 
 @dataclass(frozen=True, slots=True)

@@ -28,6 +28,7 @@ import zenoh
 from exo_daemon.canbus.ingest import CanIngest
 from exo_daemon.config import Config, default_config
 from exo_daemon.evaluation import metrics
+from exo_daemon.model import PAPER_MODEL
 from exo_daemon.zenoh_link import protocol as P
 from exo_daemon.zenoh_link.publisher import ZenohOutputs
 from exo_daemon.zenoh_link.session import loopback_endpoint, open_session
@@ -43,7 +44,7 @@ log = logging.getLogger(__name__)
 
 
 DEMO_SEGMENT_S = 10.0
-DEMO_MODEL = "packaged:paper_synthetic"
+DEMO_MODEL = PAPER_MODEL
 
 
 def demo_scenario(seconds: float, terrains: tuple[str, ...]) -> Scenario:

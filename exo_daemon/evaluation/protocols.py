@@ -252,7 +252,7 @@ def run_lopo(
     t0 = clock()
     if adapted is not None:  # the deployed net only: a test-then-train pass per net would triple the time
         again = Pipeline(config, nets=(pipe.deployed,))
-        again.load_state_arrays(start_arrays(pipe.state_arrays()))
+        again.start_from(start_arrays(pipe.state_arrays()))
         live = prequential_probs(again, adapted)[pipe.deployed]
         entry = out["nets"][pipe.deployed]
         entry["adapted"] = scores(live.argmax(axis=1).astype(np.int64), y, k)

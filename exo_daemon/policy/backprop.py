@@ -48,11 +48,13 @@ class BatchGradient:
         self._dx = [np.zeros((batch, w.shape[1]), f32) for w in self._w]  # gradient w.r.t. each input
         self._mask = [np.zeros((batch, w.shape[0]), bool) for w in self._w]
         self._rows = np.arange(batch)
+        self.first = 0  # the first layer that learns: backpropagation stops at its weights
         self._row_max = np.zeros((batch, 1), f32)
         self._row_sum = np.zeros((batch, 1), f32)
 
     def loss_and_grad(self, signals: F32, predictions: F32, labels: NDArray[np.int64]) -> float:
-        """Forward + backward on one batch; writes the gradient into the net's ``.grad`` and returns the loss."""
+        """Forward + backward on one batch; writes the gradient into the net's ``.grad`` (of the layers
+        from :attr:`first` on) and returns the loss."""
         x, z, n_s, n_p = self._x, self._z, self.n_signals, self.n_predictions
         x[0][:, :n_s] = signals
         if self.pred_layer >= 0:
@@ -80,7 +82,7 @@ class BatchGradient:
         for i in range(last, -1, -1):
             np.matmul(g.T, x[i], out=self._gw[i])
             np.add.reduce(g, axis=0, out=self._gb[i])
-            if i == 0:
+            if i == self.first:  # layers before it keep their weights (ContinualLearner.fix_layers)
                 break
             np.matmul(g, self._w[i], out=self._dx[i])
             prev = z[i - 1]

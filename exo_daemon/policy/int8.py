@@ -101,7 +101,7 @@ def _check_grids(steps: list[FloatArray], offsets: list[int], n_s: int, n_p: int
 class Int8Policy:
     """An int8-quantized policy net; build with :meth:`from_float`, or load :meth:`state_arrays`."""
 
-    __slots__ = ("_arrays", "_cal", "_frozen", "_layers", "_out", "_p", "_s", "kind", "n_predictions",
+    __slots__ = ("_arrays", "_cal", "_frozen", "_layers", "_out", "_p", "_s", "_src", "kind", "n_predictions",
                  "n_signals", "n_terrains", "pred_layer")  # fmt: skip
 
     def __init__(self, arrays: ArrayDict, calibration: Calibration | None = None) -> None:
@@ -133,12 +133,30 @@ class Int8Policy:
         self._setup({k: _ro(v) for k, v in arrays.items()}, fused, steps, offsets, _ro(dequant), calibration)
 
     @classmethod
-    def _built(cls, net: PolicyNet, cal: Calibration) -> Int8Policy:
+    def _built(cls, net: PolicyNet, cal: Calibration, prev: Int8Policy | None = None) -> Int8Policy:
         """``net`` quantized on ``cal`` (:func:`.quantize.quantize_layers`), set up as ``cls(arrays, cal)``
         would be, bit for bit, without reading back and copying the arrays the quantizer just made:
         their shapes and dtypes hold by construction, the exactness checks by :func:`_fused_built`, and
-        the cheap checks on the grids (a :class:`Calibration` may be made by hand) run as there."""
-        arrays, layers = build.quantize_layers(net, cal)
+        the cheap checks on the grids (a :class:`Calibration` may be made by hand) run as there.
+
+        ``prev``: a build of the same net; where it was made on this ``cal`` and its leading layers'
+        weights are still the net's (layers the learner keeps fixed: docs/method.md §5), their arrays
+        are taken over instead of quantized again (a layer's arrays depend on nothing else)."""
+        mods = net.linear_layers()
+        keep, src = 0, []
+        prev_fused = [f for f, *_ in prev._layers] if prev is not None else []
+        if prev is not None and prev._src and cal is prev._cal:
+            while keep < len(mods) - 1 and all(
+                np.array_equal(now.detach().numpy(), then)
+                for now, then in zip((mods[keep].weight, mods[keep].bias), prev._src[keep], strict=True)
+            ):
+                src.append(prev._src[keep])
+                keep += 1
+        src += [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in mods[keep:]]
+        arrays, layers = build.quantize_layers(net, cal, skip=keep)
+        if prev is not None and keep:
+            kept = {f"layer{i}" for i in range(keep)}
+            arrays.update({k: v for k, v in prev._arrays.items() if k.split("/")[0] in kept})
         arrays["signals/step"], arrays["predictions/step"] = (
             cal.signal_step.copy(),
             cal.prediction_step.copy(),
@@ -149,9 +167,12 @@ class Int8Policy:
         offsets = [int(v) for v in arrays["input_offsets"]]
         _check_grids(steps, offsets, net.n_signals, net.n_predictions)
         n = len(layers)
-        fused = [_fused_built(la, arrays[f"layer{i}/weight_q"], i < n - 1, i) for i, la in enumerate(layers)]
+        fused = [
+            _fused_built(la, arrays[f"layer{i}/weight_q"], i < n - 1, i) if la is not None else prev_fused[i]
+            for i, la in enumerate(layers)
+        ]
         self = object.__new__(cls)
-        self._setup(arrays, fused, steps, offsets, arrays[f"layer{len(layers) - 1}/dequant"], cal)
+        self._setup(arrays, fused, steps, offsets, arrays[f"layer{len(layers) - 1}/dequant"], cal, tuple(src))
         return self
 
     def _setup(
@@ -162,8 +183,10 @@ class Int8Policy:
         offsets: list[int],
         dequant: NDArray[np.float32],
         calibration: Calibration | None,
+        src: tuple[tuple[NDArray[np.float32], NDArray[np.float32]], ...] = (),
     ) -> None:
-        """Scratch rows and views over checked, read-only ``arrays`` and their layers' ``F``; then frozen."""
+        """Scratch rows and views over checked, read-only ``arrays`` and their layers' ``F``; then frozen.
+        ``src``: the float weights and biases each layer was quantized from (a build's; empty if loaded)."""
         kind_i, n_s, n_p, n_t, _, join = (int(v) for v in arrays["meta"])
         rows = [np.ones(len(f)) for f in fused]  # per layer: the constant 1 (bias), then its input codes
         accs = [np.zeros(f.shape[1]) for f in fused]
@@ -175,7 +198,7 @@ class Int8Policy:
         self._s = (*coding[0], rows[0][1 : 1 + n_s])
         self._p = (*coding[1], rows[join][len(rows[join]) - n_p :] if join >= 0 else None)
         self.kind, self.n_signals, self.n_predictions, self.n_terrains = NET_KINDS[kind_i], n_s, n_p, n_t
-        self.pred_layer, self._cal = join, calibration
+        self.pred_layer, self._cal, self._src = join, calibration, src
         self._arrays = arrays
         self._frozen = True
 
@@ -199,11 +222,12 @@ class Int8Policy:
     def requantized(self, net: PolicyNet, calibration: Calibration | None = None) -> Int8Policy:
         """``net``'s current weights on this build's grids, or on a newer ``calibration`` of the same net
         (a finished :class:`.quantize.CalibrationRun`): no pass over data, so cheap enough to follow every
-        learner update. The grids age with the rows they came from; :meth:`from_float` renews them."""
+        learner update. The grids age with the rows they came from; :meth:`from_float` renews them.
+        Leading layers whose weights are those of this build, on its own grids, keep its arrays."""
         cal = calibration if calibration is not None else self._cal
         if cal is None:
             raise ValueError("this int8 policy carries no calibration (loaded from arrays): use from_float")
-        return type(self)._built(net, cal)
+        return type(self)._built(net, cal, self)
 
     def state_arrays(self) -> ArrayDict:
         """All quantized parameters and grids as plain arrays (copies; int8 weights, int32 biases)."""

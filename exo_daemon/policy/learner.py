@@ -63,11 +63,12 @@ class FlatAdam:
         self.exp_avg_sq = np.zeros_like(param)
         self.step_count = 0
         self._tmp = np.zeros_like(param)
+        self.start = 0  # entries before it keep their values (ContinualLearner.fix_layers)
 
     def step(self) -> None:
-        """One Adam update of ``param`` (in place) from ``grad``."""
-        b1, b2 = self.betas
-        m, v, g, tmp = self.exp_avg, self.exp_avg_sq, self.grad, self._tmp
+        """One Adam update of ``param[start:]`` (in place) from ``grad[start:]``."""
+        b1, b2, s = self.betas[0], self.betas[1], self.start
+        m, v, g, tmp = self.exp_avg[s:], self.exp_avg_sq[s:], self.grad[s:], self._tmp[s:]
         self.step_count += 1
         bc1 = 1.0 - b1**self.step_count
         bc2_sqrt = math.sqrt(1.0 - b2**self.step_count)
@@ -83,7 +84,7 @@ class FlatAdam:
         tmp += self.eps
         np.divide(m, tmp, out=tmp, dtype=np.float64, casting="same_kind")  # m / tmp, exactly
         np.multiply(tmp, np.float32(-self.lr / bc1), out=tmp, dtype=np.float64, casting="same_kind")
-        self.param += tmp
+        self.param[s:] += tmp
 
 
 def flatten_parameters(net: torch.nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
@@ -164,6 +165,26 @@ class ContinualLearner:
         self.updates += 1
         return loss
 
+    @property
+    def fixed_layers(self) -> int:
+        """How many leading linear layers keep their weights (0: every layer learns)."""
+        return self._gradient.first
+
+    def fix_layers(self, k: int) -> None:
+        """Keep the first ``k`` linear layers' weights; only the later ones learn (0: every layer learns).
+
+        A population-trained net personalizes its later layers to the user's selections and keeps the
+        features its first layers learned from many wearers (docs/method.md §5). Backpropagation stops at
+        layer ``k`` and Adam steps only its parameters and the later ones (the leading entries of the flat
+        arrays: :func:`flatten_parameters` lays them out in layer order)."""
+        layers = self.net.linear_layers()
+        if not isinstance(k, int | np.integer) or not 0 <= k < len(layers):
+            raise ValueError(
+                f"learner.fixed_layers must be in [0, {len(layers)}) for a {self.net.kind} net; got {k}"
+            )
+        self._gradient.first = int(k)
+        self.optimizer.start = sum(m.weight.numel() + m.bias.numel() for m in layers[: int(k)])
+
     def calibration_arrays(self, n: int) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """Up to ``n`` replay samples ``(signals, predictions)`` (copies) to calibrate an int8 policy on.
 
@@ -184,6 +205,7 @@ class ContinualLearner:
         out["recent/labels"] = self._lab[:n_r].copy()
         meta = [self.updates, self._recent_pos, self._recent_count, opt.step_count]
         out["learner/meta"] = np.array(meta, dtype=np.int64)
+        out["learner/fixed_layers"] = np.array([self.fixed_layers], dtype=np.int64)
         out.update({f"replay/{k}": v for k, v in self.buffer.state_arrays().items()})
         return out
 
@@ -217,6 +239,9 @@ class ContinualLearner:
             updates, pos, count, adam_steps = (int(v) for v in d["learner/meta"])
             recent = (d["recent/signals"], d["recent/predictions"], d["recent/labels"])
             moments = (np.array(d["adam/exp_avg"]), np.array(d["adam/exp_avg_sq"]))
+            fixed = np.asarray(d.get("learner/fixed_layers", np.zeros(1, dtype=np.int64)))  # absent: none
+            if fixed.shape != (1,) or not np.issubdtype(fixed.dtype, np.integer):
+                raise ValueError(f"learner/fixed_layers must be one integer; got {fixed.dtype} {fixed.shape}")
         except (KeyError, ValueError, TypeError) as err:
             raise ValueError(f"learner checkpoint is incomplete or malformed: {err}") from None
         for k, v in weights.items():
@@ -232,6 +257,8 @@ class ContinualLearner:
         self._check_loaded(
             d, (updates, pos, count, adam_steps), [*weights.values(), *moments, *recent[:2]], moments[1]
         )
+        if not 0 <= int(fixed[0]) < len(self.net.linear_layers()):
+            raise ValueError(f"checkpoint learner/fixed_layers {int(fixed[0])} is out of range for this net")
         self.buffer.load_state_arrays({k[7:]: v for k, v in d.items() if k.startswith("replay/")})
         with torch.no_grad():
             self.net.load_state_dict(weights)  # copies into the flat views in place
@@ -240,3 +267,4 @@ class ContinualLearner:
         opt.step_count = adam_steps
         self._sig[:n_r], self._pred[:n_r], self._lab[:n_r] = recent
         self.updates, self._recent_pos, self._recent_count = updates, pos, count
+        self.fix_layers(int(fixed[0]))

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import torch
 from numpy.typing import NDArray
 
 from .nets import NET_KINDS, PolicyNet, prediction_layer
@@ -131,13 +132,14 @@ def _layer(
     return wq, bq, scale, np.minimum(np.rint(ratio * 2.0**sh), 2**M_BITS - 1).astype(np.int64), sh
 
 
+def _layer_weights(m: torch.nn.Linear) -> tuple[FloatArray, FloatArray]:
+    """One layer's ``(W, b)`` as float64 copies (exact; NumPy's conversion costs less than torch's)."""
+    return m.weight.detach().numpy().astype(np.float64), m.bias.detach().numpy().astype(np.float64)
+
+
 def _weights(net: PolicyNet) -> list[tuple[FloatArray, FloatArray]]:
-    """Every layer's ``(W, b)`` as float64 copies (exact; NumPy's conversion costs less than torch's)."""
-    f64 = np.float64
-    return [
-        (m.weight.detach().numpy().astype(f64), m.bias.detach().numpy().astype(f64))
-        for m in net.linear_layers()
-    ]
+    """Every layer's ``(W, b)`` as float64 copies."""
+    return [_layer_weights(m) for m in net.linear_layers()]
 
 
 def calibrate(
@@ -390,25 +392,29 @@ def quantize(net: PolicyNet, cal: Calibration) -> ArrayDict:
     return quantize_layers(net, cal)[0]
 
 
-def quantize_layers(net: PolicyNet, cal: Calibration) -> tuple[ArrayDict, list[QuantLayer]]:
+def quantize_layers(
+    net: PolicyNet, cal: Calibration, skip: int = 0
+) -> tuple[ArrayDict, list[QuantLayer | None]]:
     """:func:`quantize`'s arrays and each layer's :data:`QuantLayer` (for :meth:`.int8.Int8Policy.requantized`,
     which fuses them without reading the arrays back). The arrays are new but for ``signals/step`` and
-    ``predictions/step``, which are ``cal``'s own."""
-    join, layers, steps = prediction_layer(net), _weights(net), [cal.signal_step, *cal.hidden_steps]
+    ``predictions/step``, which are ``cal``'s own. The first ``skip`` layers are left out (no arrays, None):
+    the caller has them from a build on the same weights and ``cal``."""
+    join, mods, steps = prediction_layer(net), net.linear_layers(), [cal.signal_step, *cal.hidden_steps]
     if join >= 0:
         steps[join] = np.concatenate((steps[join], cal.prediction_step))
-    if net.kind != cal.kind or [len(s) for s in steps] != [w.shape[1] for w, _ in layers]:
+    if net.kind != cal.kind or [len(s) for s in steps] != [m.weight.shape[1] for m in mods]:
         raise ValueError("requantized() needs a net of the same kind and shape as this build's")
-    meta = [NET_KINDS.index(net.kind), net.n_signals, net.n_predictions, net.n_terrains, len(layers), join]
+    meta = [NET_KINDS.index(net.kind), net.n_signals, net.n_predictions, net.n_terrains, len(mods), join]
     arrays: ArrayDict = {
         "meta": np.array(meta, dtype=np.int64),
         "input_offsets": np.array(cal.offsets, dtype=np.int64),
         "signals/step": cal.signal_step,
         "predictions/step": cal.prediction_step,
     }
-    built: list[QuantLayer] = []
-    for i, (w, b) in enumerate(layers):
-        out = cal.hidden_steps[i] if i < len(layers) - 1 else None
+    built: list[QuantLayer | None] = [None] * skip
+    for i in range(skip, len(mods)):
+        w, b = _layer_weights(mods[i])
+        out = cal.hidden_steps[i] if i < len(mods) - 1 else None
         wq, bq, scale, mult, sh = layer = _layer(w, b, steps[i], cal.mean_inputs[i], cal.mean_codes[i], out)
         built.append(layer)
         arrays[f"layer{i}/weight_q"], arrays[f"layer{i}/bias_q"] = wq.astype(np.int8), bq.astype(np.int32)

@@ -162,3 +162,44 @@ def test_in_stream_agreement_matches_the_one_shot_schedule() -> None:
     )
     assert a_new >= 0.985
     assert a_new >= a_old - 0.003
+
+
+def test_with_fixed_layers_builds_advance_the_recalibration_every_kth_build(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """From a model (``learner.fixed_layers`` > 0) a build re-quantizes on the last calibration and
+    advances the running one only on every ``fixed_recalibrate_every``-th build; untrained, every build."""
+    from exo_daemon.model import start_arrays
+
+    config = config_from_dict({**SMALL, "learner": {"fixed_layers": 1, "fixed_recalibrate_every": 3}})
+    sets, labels = synthetic_stream(config, 1500, seed=4)
+    first = Pipeline(config)
+    for s, y in zip(sets[:500], labels[:500], strict=True):
+        first.step(s, y)
+    assert first.policies[first.deployed].learner.fixed_layers == 0  # untrained: every layer learns
+    pipe = Pipeline(config)
+    pipe.start_from(start_arrays(first.state_arrays()))
+    unit = pipe.policies[pipe.deployed]
+    assert unit.learner.fixed_layers == 1
+    advance, advances = quantize.CalibrationRun.advance, [0]
+
+    def counting_advance(self: quantize.CalibrationRun) -> quantize.Calibration | None:
+        advances[0] += 1
+        return advance(self)
+
+    monkeypatch.setattr(quantize.CalibrationRun, "advance", counting_advance)
+    swaps, builds = [], 0
+    for s, y in zip(sets[500:], labels[500:], strict=True):
+        before, cal_before, advances[0] = unit.version, unit.int8._cal, 0
+        pipe.step(s, y)
+        if unit.version == before:
+            continue
+        builds += 1
+        assert advances[0] == (before > 0 and before % 3 == 0), before
+        if unit.int8._cal is not cal_before:
+            swaps.append(before)
+    full_steps = (
+        2 * -(-config.learner.calibration_samples // CALIBRATION_CHUNK) + len(unit.net.linear_layers()) - 1
+    )
+    assert builds > 300 and len(swaps) >= 5
+    assert (np.diff(swaps)[-6:] == 3 * full_steps).all()  # once the buffer is full

@@ -1,0 +1,146 @@
+"""Fixed leading layers (``learner.fixed_layers``): the gradient and Adam against torch on the layers that
+learn, untouched weights and moments on the others, checkpoints, and int8 builds that take a fixed
+layer's arrays over only while its weights and grids are unchanged."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import predictions_for, timescales, toy_terrains
+
+from exo_daemon.config.schema import LearnerConfig, PolicyConfig
+from exo_daemon.policy.backprop import BatchGradient
+from exo_daemon.policy.int8 import Int8Policy
+from exo_daemon.policy.learner import ContinualLearner, FlatAdam, flatten_parameters
+from exo_daemon.policy.nets import NET_KINDS, build_net
+from exo_daemon.policy.quantize import calibrate, quantize
+
+N_S, N_T = 10, 4
+
+
+def _learner(kind: str = "latent_gvf", fixed: int = 1) -> ContinualLearner:
+    net = build_net(kind, N_S, timescales(kind) * N_S, N_T, PolicyConfig(seed=1))
+    lrn = ContinualLearner(net, LearnerConfig(lr=0.01))
+    lrn.fix_layers(fixed)
+    return lrn
+
+
+def _feed(lrn: ContinualLearner, n: int, seed: int) -> None:
+    s, p, y = toy_terrains(n, N_S, N_T, seed)
+    p = predictions_for(lrn.net.kind, p)
+    for i in range(n):
+        lrn.observe(s[i], p[i], int(y[i]))
+
+
+@pytest.mark.parametrize("kind", NET_KINDS)
+def test_backprop_stops_at_the_first_layer_that_learns(kind: str) -> None:
+    n_p = timescales(kind) * N_S
+    ref = build_net(kind, N_S, n_p, N_T, PolicyConfig(seed=3))
+    mine = build_net(kind, N_S, n_p, N_T, PolicyConfig(seed=3))
+    flatten_parameters(mine)
+    s, p, y = toy_terrains(32, N_S, N_T, seed=4, pred_scale=17.0)
+    p = predictions_for(kind, p)
+    grad = BatchGradient(mine, 32)
+    grad.first = 1
+    grad.loss_and_grad(s, p, y)
+    torch.nn.functional.cross_entropy(
+        ref(torch.from_numpy(s), torch.from_numpy(p)), torch.from_numpy(y)
+    ).backward()
+    for i, (a, b) in enumerate(zip(ref.linear_layers(), mine.linear_layers(), strict=True)):
+        for pa, pb in ((a.weight, b.weight), (a.bias, b.bias)):
+            assert pa.grad is not None and pb.grad is not None
+            if i == 0:
+                assert not pb.grad.any()  # never written: the flat grad stays as allocated
+            else:
+                torch.testing.assert_close(pb.grad, pa.grad, rtol=1e-4, atol=1e-6)
+
+
+def test_adam_on_the_layers_that_learn_is_torch_adam_on_their_parameters() -> None:
+    ref = build_net("latent_gvf", N_S, N_S, N_T, PolicyConfig())
+    mine = build_net("latent_gvf", N_S, N_S, N_T, PolicyConfig())
+    flat, grad = flatten_parameters(mine)
+    first = ref.linear_layers()[0]
+    opt_ref = torch.optim.Adam([q for q in ref.parameters() if q is not first.weight and q is not first.bias],
+                               lr=0.01, foreach=False)  # fmt: skip
+    opt = FlatAdam(flat.numpy(), grad.numpy(), lr=0.01)
+    opt.start = first.weight.numel() + first.bias.numel()
+    before = flat[: opt.start].clone()
+    s, p, y = (torch.from_numpy(a) for a in toy_terrains(32, N_S, N_T, seed=1))
+    for _ in range(5):
+        opt_ref.zero_grad()
+        torch.nn.functional.cross_entropy(ref(s, p), y).backward()
+        opt_ref.step()
+        grad.zero_()
+        torch.nn.functional.cross_entropy(mine(s, p), y).backward()  # layer 0's grad is set, and ignored
+        opt.step()
+    for a, b in zip(ref.parameters(), mine.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)
+    assert torch.equal(flat[: opt.start], before)
+    assert not opt.exp_avg[: opt.start].any() and opt.exp_avg[opt.start :].any()
+
+
+def test_a_learner_with_a_fixed_layer_keeps_it_and_learns_the_rest() -> None:
+    lrn = _learner(fixed=1)
+    layers = lrn.net.linear_layers()
+    start = [m.weight.detach().clone() for m in layers]
+    _feed(lrn, 80, seed=2)
+    assert lrn.updates > 0
+    assert torch.equal(layers[0].weight, start[0])
+    assert all(not torch.equal(m.weight, w) for m, w in zip(layers[1:], start[1:], strict=True))
+    lrn.fix_layers(0)  # every layer learns again
+    _feed(lrn, 20, seed=3)
+    assert not torch.equal(layers[0].weight, start[0])
+
+
+def test_fixed_layers_out_of_range_name_the_key() -> None:
+    lrn = _learner(fixed=0)
+    n = len(lrn.net.linear_layers())
+    for bad in (-1, n, n + 3):
+        with pytest.raises(ValueError, match=r"learner\.fixed_layers"):
+            lrn.fix_layers(bad)
+
+
+def test_checkpoints_keep_the_fixed_layers() -> None:
+    a = _learner(fixed=2)
+    _feed(a, 40, seed=2)
+    arrays = a.state_arrays()
+    b = _learner(fixed=0)
+    b.load_state_arrays(arrays)
+    assert b.fixed_layers == 2
+    old = {k: v for k, v in arrays.items() if k != "learner/fixed_layers"}  # a checkpoint from before
+    b.load_state_arrays(old)
+    assert b.fixed_layers == 0
+    for bad in (np.array([9]), np.array([1, 1]), np.array([0.5])):
+        with pytest.raises(ValueError, match="fixed_layers"):
+            b.load_state_arrays({**arrays, "learner/fixed_layers": bad})
+
+
+def test_int8_rebuilds_take_fixed_layers_over_only_while_weights_and_grids_are_theirs() -> None:
+    lrn = _learner(fixed=1)
+    net = lrn.net
+    _feed(lrn, 40, seed=5)
+    rows = lrn.calibration_arrays(200)
+    cal = calibrate(net, *rows)  # what from_float calibrates on: the same grids
+    built = Int8Policy.from_float(net, *rows)
+    _feed(lrn, 10, seed=6)  # layer 0 fixed: the rebuild takes its arrays over
+    again = built.requantized(net)
+    expected = quantize(net, cal)
+    got = again.state_arrays()
+    assert sorted(got) == sorted(expected)
+    assert all(np.array_equal(got[k], v) and got[k].dtype == v.dtype for k, v in expected.items())
+    with torch.no_grad():  # layer 0 changed after all: quantized again, not taken over
+        net.linear_layers()[0].weight[0, 0] += 0.25
+    moved = again.requantized(net).state_arrays()
+    fresh = quantize(net, cal)
+    assert not np.array_equal(moved["layer0/weight_q"], got["layer0/weight_q"])
+    assert all(np.array_equal(moved[k], v) for k, v in fresh.items())
+    _feed(lrn, 10, seed=7)
+    cal2 = calibrate(net, *lrn.calibration_arrays(200))
+    newer = again.requantized(net, cal2)  # another calibration: every layer on its grids
+    assert not np.array_equal(newer.state_arrays()["layer0/bias_q"], moved["layer0/bias_q"])
+    assert all(np.array_equal(newer.state_arrays()[k], v) for k, v in quantize(net, cal2).items())
+    x = rows[0][:20]
+    p = rows[1][:20]
+    assert all(np.array_equal(newer.logits(x[i], p[i]), Int8Policy(quantize(net, cal2)).logits(x[i], p[i]))
+               for i in range(20))  # fmt: skip
