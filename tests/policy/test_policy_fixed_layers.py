@@ -1,5 +1,5 @@
-"""Fixed leading layers (``learner.fixed_layers``): the gradient and Adam against torch on the layers that
-learn, untouched weights and moments on the others, checkpoints, and int8 builds that take a fixed
+"""Fixed leading layers (``learner.fixed_layers``; the gradient and Adam against torch:
+test_policy_learner.py): untouched weights on the fixed layers, checkpoints, and int8 builds that take a fixed
 layer's arrays over only while its weights and grids are unchanged."""
 
 from __future__ import annotations
@@ -10,10 +10,9 @@ import torch
 from conftest import predictions_for, timescales, toy_terrains
 
 from exo_daemon.config.schema import LearnerConfig, PolicyConfig
-from exo_daemon.policy.backprop import BatchGradient
 from exo_daemon.policy.int8 import Int8Policy
-from exo_daemon.policy.learner import ContinualLearner, FlatAdam, flatten_parameters
-from exo_daemon.policy.nets import NET_KINDS, build_net
+from exo_daemon.policy.learner import ContinualLearner
+from exo_daemon.policy.nets import build_net
 from exo_daemon.policy.quantize import calibrate, quantize
 
 N_S, N_T = 10, 4
@@ -31,53 +30,6 @@ def _feed(lrn: ContinualLearner, n: int, seed: int) -> None:
     p = predictions_for(lrn.net.kind, p)
     for i in range(n):
         lrn.observe(s[i], p[i], int(y[i]))
-
-
-@pytest.mark.parametrize("kind", NET_KINDS)
-def test_backprop_stops_at_the_first_layer_that_learns(kind: str) -> None:
-    n_p = timescales(kind) * N_S
-    ref = build_net(kind, N_S, n_p, N_T, PolicyConfig(seed=3))
-    mine = build_net(kind, N_S, n_p, N_T, PolicyConfig(seed=3))
-    flatten_parameters(mine)
-    s, p, y = toy_terrains(32, N_S, N_T, seed=4, pred_scale=17.0)
-    p = predictions_for(kind, p)
-    grad = BatchGradient(mine, 32)
-    grad.first = 1
-    grad.loss_and_grad(s, p, y)
-    torch.nn.functional.cross_entropy(
-        ref(torch.from_numpy(s), torch.from_numpy(p)), torch.from_numpy(y)
-    ).backward()
-    for i, (a, b) in enumerate(zip(ref.linear_layers(), mine.linear_layers(), strict=True)):
-        for pa, pb in ((a.weight, b.weight), (a.bias, b.bias)):
-            assert pa.grad is not None and pb.grad is not None
-            if i == 0:
-                assert not pb.grad.any()  # never written: the flat grad stays as allocated
-            else:
-                torch.testing.assert_close(pb.grad, pa.grad, rtol=1e-4, atol=1e-6)
-
-
-def test_adam_on_the_layers_that_learn_is_torch_adam_on_their_parameters() -> None:
-    ref = build_net("latent_gvf", N_S, N_S, N_T, PolicyConfig())
-    mine = build_net("latent_gvf", N_S, N_S, N_T, PolicyConfig())
-    flat, grad = flatten_parameters(mine)
-    first = ref.linear_layers()[0]
-    opt_ref = torch.optim.Adam([q for q in ref.parameters() if q is not first.weight and q is not first.bias],
-                               lr=0.01, foreach=False)  # fmt: skip
-    opt = FlatAdam(flat.numpy(), grad.numpy(), lr=0.01)
-    opt.start = first.weight.numel() + first.bias.numel()
-    before = flat[: opt.start].clone()
-    s, p, y = (torch.from_numpy(a) for a in toy_terrains(32, N_S, N_T, seed=1))
-    for _ in range(5):
-        opt_ref.zero_grad()
-        torch.nn.functional.cross_entropy(ref(s, p), y).backward()
-        opt_ref.step()
-        grad.zero_()
-        torch.nn.functional.cross_entropy(mine(s, p), y).backward()  # layer 0's grad is set, and ignored
-        opt.step()
-    for a, b in zip(ref.parameters(), mine.parameters(), strict=True):
-        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)
-    assert torch.equal(flat[: opt.start], before)
-    assert not opt.exp_avg[: opt.start].any() and opt.exp_avg[opt.start :].any()
 
 
 def test_a_learner_with_a_fixed_layer_keeps_it_and_learns_the_rest() -> None:

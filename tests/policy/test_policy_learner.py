@@ -62,41 +62,57 @@ def test_the_replayed_half_never_holds_the_current_sample() -> None:
     assert stepped == 200 - 16
 
 
-def test_flat_adam_is_torch_adam() -> None:
+@pytest.mark.parametrize("fixed", [0, 1])
+def test_flat_adam_is_torch_adam(fixed: int) -> None:
+    """``fixed`` = 1: ``FlatAdam.start`` past the first layer (ContinualLearner.fix_layers) is torch's Adam
+    on the other parameters, and leaves the first layer's weights and moments as they were."""
     ref = build_net("latent_gvf", N_S, N_S, N_T, PolicyConfig())
     mine = build_net("latent_gvf", N_S, N_S, N_T, PolicyConfig())
     flat, grad = flatten_parameters(mine)
-    opt_ref = torch.optim.Adam(ref.parameters(), lr=0.01, foreach=False)
+    kept = {id(q) for m in ref.linear_layers()[:fixed] for q in (m.weight, m.bias)}
+    opt_ref = torch.optim.Adam([q for q in ref.parameters() if id(q) not in kept], lr=0.01, foreach=False)
     opt = FlatAdam(flat.numpy(), grad.numpy(), lr=0.01)  # numpy views of the net's flat storage
+    opt.start = sum(m.weight.numel() + m.bias.numel() for m in mine.linear_layers()[:fixed])
+    before = flat[: opt.start].clone()
     s, p, y = (torch.from_numpy(a) for a in toy_terrains(32, N_S, N_T, seed=1))
     for _ in range(5):
         opt_ref.zero_grad()
         torch.nn.functional.cross_entropy(ref(s, p), y).backward()
         opt_ref.step()
         grad.zero_()
-        torch.nn.functional.cross_entropy(mine(s, p), y).backward()
+        torch.nn.functional.cross_entropy(mine(s, p), y).backward()  # a fixed layer's grad is ignored
         opt.step()
     for a, b in zip(ref.parameters(), mine.parameters(), strict=True):
         torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)
     assert not torch.equal(ref.out.weight, build_net("latent_gvf", N_S, N_S, N_T, PolicyConfig()).out.weight)
+    assert torch.equal(flat[: opt.start], before) and not opt.exp_avg[: opt.start].any()
 
 
+@pytest.mark.parametrize("first", [0, 1])
 @pytest.mark.parametrize("kind", NET_KINDS)
-def test_numpy_backprop_matches_autograd(kind: str) -> None:
+def test_numpy_backprop_matches_autograd(kind: str, first: int) -> None:
+    """``first`` > 0 (layers fixed: ContinualLearner.fix_layers): backpropagation stops at that layer,
+    the fixed layers' gradients are never written."""
     n_p = timescales(kind) * N_S
     ref = build_net(kind, N_S, n_p, N_T, PolicyConfig(seed=3))
     mine = build_net(kind, N_S, n_p, N_T, PolicyConfig(seed=3))
     flatten_parameters(mine)
     s, p, y = toy_terrains(32, N_S, N_T, seed=4, pred_scale=17.0)
     p = predictions_for(kind, p)
-    loss = BatchGradient(mine, 32).loss_and_grad(s, p, y)
+    grad = BatchGradient(mine, 32)
+    grad.first = first
+    loss = grad.loss_and_grad(s, p, y)
     ref_loss = torch.nn.functional.cross_entropy(
         ref(torch.from_numpy(s), torch.from_numpy(p)), torch.from_numpy(y)
     )
     ref_loss.backward()
     assert loss == pytest.approx(ref_loss.item(), rel=1e-6)
+    fixed = {id(q) for m in mine.linear_layers()[:first] for q in (m.weight, m.bias)}
     for (name, a), b in zip(ref.named_parameters(), mine.parameters(), strict=True):
         assert a.grad is not None and b.grad is not None
+        if id(b) in fixed:
+            assert not b.grad.any(), name  # as allocated by flatten_parameters
+            continue
         torch.testing.assert_close(b.grad, a.grad, rtol=1e-4, atol=1e-6, msg=name)
         assert b.grad.abs().sum() > 0, name
 
