@@ -214,14 +214,14 @@ class Pipeline:
         """
         unit, cfg = self.policies[name], self.config.learner
         buf = unit.learner.buffer
-        n = min(len(buf), cfg.calibration_samples)
+        n, fixed = min(len(buf), cfg.calibration_samples), unit.learner.fixed_layers
         # The reservoir already is a uniform sample of the stream; its first n rows need no extra
         # draw, so calibrating does not disturb the learner's random sequence.
         if full or unit.version == 0 or not unit.int8.can_requantize:
             unit.recalibration = None
-            unit.int8 = Int8Policy.from_float(unit.net, buf.signals[:n], buf.predictions[:n])
+            unit.int8 = Int8Policy.from_float(unit.net, buf.signals[:n], buf.predictions[:n], fixed)
         else:
-            every = cfg.fixed_recalibrate_every if unit.learner.fixed_layers else 1
+            every = cfg.fixed_recalibrate_every if fixed else 1
             cal = None
             if unit.version % every == 0:
                 run = unit.recalibration
@@ -229,7 +229,7 @@ class Pipeline:
                     rows = (buf.signals[:n], buf.predictions[:n])
                     run = unit.recalibration = CalibrationRun(unit.net, *rows, CALIBRATION_CHUNK, recycle=run)
                 cal = run.advance()  # a new Calibration when it finishes
-            unit.int8 = unit.int8.requantized(unit.net, cal)
+            unit.int8 = unit.int8.requantized(unit.net, cal, fixed)
         unit.version += 1
 
     def state_arrays(self) -> dict[str, NDArray[np.generic]]:

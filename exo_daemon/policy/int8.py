@@ -133,26 +133,31 @@ class Int8Policy:
         self._setup({k: _ro(v) for k, v in arrays.items()}, fused, steps, offsets, _ro(dequant), calibration)
 
     @classmethod
-    def _built(cls, net: PolicyNet, cal: Calibration, prev: Int8Policy | None = None) -> Int8Policy:
+    def _built(
+        cls, net: PolicyNet, cal: Calibration, prev: Int8Policy | None = None, fixed: int = 0
+    ) -> Int8Policy:
         """``net`` quantized on ``cal`` (:func:`.quantize.quantize_layers`), set up as ``cls(arrays, cal)``
         would be, bit for bit, without reading back and copying the arrays the quantizer just made:
         their shapes and dtypes hold by construction, the exactness checks by :func:`_fused_built`, and
         the cheap checks on the grids (a :class:`Calibration` may be made by hand) run as there.
 
-        ``prev``: a build of the same net; where it was made on this ``cal`` and its leading layers'
-        weights are still the net's (layers the learner keeps fixed: docs/method.md §5), their arrays
-        are taken over instead of quantized again (a layer's arrays depend on nothing else)."""
+        ``fixed``: how many leading layers the learner keeps fixed (docs/method.md §5); their float weights
+        are recorded with the build. ``prev``: a build of the same net; where it was made on this ``cal``
+        and a recorded layer's weights are still the net's, its arrays are taken over instead of
+        quantized again (a layer's arrays depend on nothing else). Layers that learn are neither
+        recorded nor compared."""
         mods = net.linear_layers()
+        fixed = min(fixed, len(mods) - 1)
         keep, src = 0, []
         prev_fused = [f for f, *_ in prev._layers] if prev is not None else []
-        if prev is not None and prev._src and cal is prev._cal:
-            while keep < len(mods) - 1 and all(
+        if prev is not None and cal is prev._cal:
+            while keep < min(fixed, len(prev._src)) and all(
                 np.array_equal(now.detach().numpy(), then)
                 for now, then in zip((mods[keep].weight, mods[keep].bias), prev._src[keep], strict=True)
             ):
                 src.append(prev._src[keep])
                 keep += 1
-        src += [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in mods[keep:]]
+        src += [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in mods[keep:fixed]]
         arrays, layers = build.quantize_layers(net, cal, skip=keep)
         if prev is not None and keep:
             kept = {f"layer{i}" for i in range(keep)}
@@ -209,25 +214,33 @@ class Int8Policy:
 
     @classmethod
     def from_float(
-        cls, net: PolicyNet, calib_signals: NDArray[np.floating], calib_predictions: NDArray[np.floating]
+        cls,
+        net: PolicyNet,
+        calib_signals: NDArray[np.floating],
+        calib_predictions: NDArray[np.floating],
+        fixed: int = 0,
     ) -> Int8Policy:
-        """Quantize ``net`` on grids calibrated on the given rows (the replay buffer)."""
-        return cls._built(net, build.calibrate(net, calib_signals, calib_predictions))
+        """Quantize ``net`` on grids calibrated on the given rows (the replay buffer); ``fixed``: the
+        learner's fixed leading layers, which later :meth:`requantized` builds may take over."""
+        return cls._built(net, build.calibrate(net, calib_signals, calib_predictions), fixed=fixed)
 
     @property
     def can_requantize(self) -> bool:
         """True if :meth:`requantized` can rebuild from this build (it was made by :meth:`from_float`)."""
         return self._cal is not None
 
-    def requantized(self, net: PolicyNet, calibration: Calibration | None = None) -> Int8Policy:
+    def requantized(
+        self, net: PolicyNet, calibration: Calibration | None = None, fixed: int = 0
+    ) -> Int8Policy:
         """``net``'s current weights on this build's grids, or on a newer ``calibration`` of the same net
         (a finished :class:`.quantize.CalibrationRun`): no pass over data, so cheap enough to follow every
         learner update. The grids age with the rows they came from; :meth:`from_float` renews them.
-        Leading layers whose weights are those of this build, on its own grids, keep its arrays."""
+        Of the first ``fixed`` layers (those the learner keeps fixed), each whose weights are those of
+        this build, on its own grids, keeps its arrays."""
         cal = calibration if calibration is not None else self._cal
         if cal is None:
             raise ValueError("this int8 policy carries no calibration (loaded from arrays): use from_float")
-        return type(self)._built(net, cal, self)
+        return type(self)._built(net, cal, self, fixed)
 
     def state_arrays(self) -> ArrayDict:
         """All quantized parameters and grids as plain arrays (copies; int8 weights, int32 biases)."""

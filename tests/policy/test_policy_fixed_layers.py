@@ -74,22 +74,28 @@ def test_int8_rebuilds_take_fixed_layers_over_only_while_weights_and_grids_are_t
     _feed(lrn, 40, seed=5)
     rows = lrn.calibration_arrays(200)
     cal = calibrate(net, *rows)  # what from_float calibrates on: the same grids
-    built = Int8Policy.from_float(net, *rows)
+    built = Int8Policy.from_float(net, *rows, fixed=1)
     _feed(lrn, 10, seed=6)  # layer 0 fixed: the rebuild takes its arrays over
-    again = built.requantized(net)
+    again = built.requantized(net, fixed=1)
+    assert again._arrays["layer0/weight_q"] is built._arrays["layer0/weight_q"]
+    assert again._arrays["layer1/weight_q"] is not built._arrays["layer1/weight_q"]
+    unfixed = built.requantized(net)  # no fixed layers: nothing recorded, nothing taken over
+    assert unfixed._src == () and unfixed._arrays["layer0/weight_q"] is not built._arrays["layer0/weight_q"]
     expected = quantize(net, cal)
+    for build in (again, unfixed):
+        got = build.state_arrays()
+        assert sorted(got) == sorted(expected)
+        assert all(np.array_equal(got[k], v) and got[k].dtype == v.dtype for k, v in expected.items())
     got = again.state_arrays()
-    assert sorted(got) == sorted(expected)
-    assert all(np.array_equal(got[k], v) and got[k].dtype == v.dtype for k, v in expected.items())
     with torch.no_grad():  # layer 0 changed after all: quantized again, not taken over
         net.linear_layers()[0].weight[0, 0] += 0.25
-    moved = again.requantized(net).state_arrays()
+    moved = again.requantized(net, fixed=1).state_arrays()
     fresh = quantize(net, cal)
     assert not np.array_equal(moved["layer0/weight_q"], got["layer0/weight_q"])
     assert all(np.array_equal(moved[k], v) for k, v in fresh.items())
     _feed(lrn, 10, seed=7)
     cal2 = calibrate(net, *lrn.calibration_arrays(200))
-    newer = again.requantized(net, cal2)  # another calibration: every layer on its grids
+    newer = again.requantized(net, cal2, fixed=1)  # another calibration: every layer on its grids
     assert not np.array_equal(newer.state_arrays()["layer0/bias_q"], moved["layer0/bias_q"])
     assert all(np.array_equal(newer.state_arrays()[k], v) for k, v in quantize(net, cal2).items())
     x = rows[0][:20]
