@@ -80,7 +80,7 @@ class ChannelMissing(_ChannelCheck):
             return (
                 f"sample set has {np.shape(s.values)} values, {np.shape(s.age_s)} ages; montage has {self.n}"
             )
-        missing = np.isposinf(s.age_s)
+        missing = s.age_s == math.inf
         return _names(self.names, missing, "never received") if missing.any() else None
 
 
@@ -116,15 +116,19 @@ class ChannelStale(_ChannelCheck):
     def __call__(self, t: float, s: SampleSet, r: TickResult | None, f: LoopFacts) -> str | None:
         if not self.shape_ok(s):
             return None  # reported by CHANNEL_MISSING
-        received = ~np.isposinf(s.age_s)
-        late = received & ~(s.age_s <= self.max_age_s)  # NaN age counts as late
+        age = s.age_s
         unchanged = self._unchanged_s(t, s)
-        if late.any():
-            return _names(self.names, late, f"older than {self.max_age_s} s")
+        fresh = age <= self.max_age_s  # NaN age counts as late
+        if not fresh.all():
+            late = ~fresh & (age != math.inf)  # never received: CHANNEL_MISSING's
+            if late.any():
+                return _names(self.names, late, f"older than {self.max_age_s} s")
         if self.stuck_s > 0.0:
-            stuck = received & np.isfinite(s.values) & (unchanged > self.stuck_s)
+            stuck = unchanged > self.stuck_s
             if stuck.any():
-                return _names(self.names, stuck, f"unchanged for over {self.stuck_s} s (stuck)")
+                stuck &= (age != math.inf) & np.isfinite(s.values)
+                if stuck.any():
+                    return _names(self.names, stuck, f"unchanged for over {self.stuck_s} s (stuck)")
         return None
 
 
@@ -162,7 +166,10 @@ class ValueNaN(_ChannelCheck):
             return f"{invalid} value(s) sent as invalid"
         if not self.shape_ok(s):
             return None
-        bad = ~np.isfinite(s.values) & ~np.isposinf(s.age_s)
+        finite = np.isfinite(s.values)
+        if finite.all():
+            return None
+        bad = ~finite & (s.age_s != math.inf)
         return _names(self.names, bad, "not finite") if bad.any() else None
 
 
@@ -185,7 +192,10 @@ class ValueOutOfRange(_ChannelCheck):
         if not self.shape_ok(s):
             return None
         v = s.values
-        bad = np.isfinite(v) & ((v < self.lo) | (v > self.hi))  # non-finite: VALUE_NAN's
+        inside = (v >= self.lo) & (v <= self.hi)  # False for NaN
+        if inside.all():
+            return None
+        bad = ~inside & np.isfinite(v)  # non-finite: VALUE_NAN's
         return _names(self.names, bad, "outside the physical range") if bad.any() else None
 
 

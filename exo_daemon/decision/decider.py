@@ -77,6 +77,15 @@ class Decider:
         self.gate = ConfidenceGate(config.decision, len(config.terrains), self.safe_mode)
         self._mode = self.safe_mode
         self._last_t = -math.inf
+        self._last: tuple[float, SampleSet, TickResult | None, LoopFacts] | None = None
+
+    def warm(self) -> None:
+        """The safety checks and the vote's check once more on the last tick's inputs, results
+        discarded (:meth:`.safety.SafetyMonitor.warm`; docs/method.md §9). Changes nothing; a no-op
+        before the first tick."""
+        if self._last is not None:
+            self.monitor.warm(*self._last)
+            policy_vote(self._last[2], len(self.terrains))
 
     def decide(
         self, tick_time: float, sample_set: SampleSet, result: TickResult | None, facts: LoopFacts = NO_FACTS
@@ -87,6 +96,7 @@ class Decider:
         t = max(tick_time, self._last_t)  # a clock that steps back must not reopen a closed dwell or hold
         self._last_t = t
         faults = self.monitor.update(t, sample_set, result, facts)
+        self._last = (t, sample_set, result, facts)
         vote = policy_vote(result, len(self.terrains))
         source: Source
         if faults and MODEL_FAULTS.issuperset(faults):

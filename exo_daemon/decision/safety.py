@@ -8,11 +8,13 @@ loop. Pure and deterministic: time is passed in.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import math
 from typing import TYPE_CHECKING
 
 from exo_daemon.config import Config
-from exo_daemon.sample_set import SampleSet
+from exo_daemon.sample_set import BusHealth, SampleSet
 
 if TYPE_CHECKING:  # the pipeline pulls in torch; only its type is needed here
     from exo_daemon.pipeline import TickResult
@@ -53,6 +55,16 @@ class SafetyMonitor:
             active.append(code)
         self.active = NO_FAULTS if active is None else tuple(active)
         return self.active
+
+    def warm(self, t: float, s: SampleSet, r: TickResult | None, f: LoopFacts) -> None:
+        """Run every check again on the last tick's inputs, its bus-health deltas zeroed, and discard
+        the results: their code is back in the CPU's caches for the next tick (docs/method.md §9).
+        Changes nothing: with no new events a rate window only drops what the last tick at ``t``
+        already dropped, and a check that tracks values sees the ones it stored at ``t``."""
+        quiet = dataclasses.replace(s, health=BusHealth(bus_state=s.health.bus_state))
+        for check in self.checks:
+            with contextlib.suppress(Exception):  # reported by update() on the tick itself
+                check(t, quiet, r, f)
 
     def describe(self) -> tuple[str, ...]:
         """``"CODE: detail"`` for each active fault (its latest detail), for logs and status."""

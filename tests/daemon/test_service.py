@@ -162,8 +162,8 @@ def test_the_loop_drains_the_ingest_before_each_deadline_and_survives_a_failing_
 
 @pytest.mark.parametrize(("warm_up", "fail"), [(True, False), (True, True), (False, False)])
 def test_the_loop_warms_the_pipeline_before_each_tick_unless_told_not_to(warm_up: bool, fail: bool) -> None:
-    """``loop.warm_up``: :meth:`Pipeline.warm` runs in the prepare step before every tick; a failing
-    warm-up is a counted tick error, never the end of the loop."""
+    """``loop.warm_up``: :meth:`Pipeline.warm`, then :meth:`Decider.warm`, run in the prepare step
+    before every tick; a failing warm-up is a counted tick error, never the end of the loop."""
     config = small_config(loop={"warm_up": warm_up})
     clock = VirtualClock()
     sets = lockstep(frames(config, 5.0), IngestCore(config), config.loop.rate_hz)
@@ -175,9 +175,17 @@ def test_the_loop_warms_the_pipeline_before_each_tick_unless_told_not_to(warm_up
         if fail:
             raise RuntimeError("warm-up broke")
 
+    decider_warm, checks_warmed = d.decider.warm, []
+
+    def warm_checks() -> None:
+        checks_warmed.append(d.counters.ticks)
+        decider_warm()
+
     d.pipeline.warm = warm  # type: ignore[method-assign]
+    d.decider.warm = warm_checks  # type: ignore[method-assign]
     d.start()
     d.run(n_ticks=6)
     assert d.counters.ticks == 6
     assert warmed == ([0, 1, 2, 3, 4, 5] if warm_up else [])
+    assert checks_warmed == ([] if fail or not warm_up else [0, 1, 2, 3, 4, 5])
     assert d.counters.tick_errors == (6 if fail else 0)

@@ -227,3 +227,33 @@ def test_garbage_input_is_a_fault_not_a_crash() -> None:
 def test_non_finite_tick_time_is_refused() -> None:
     with pytest.raises(ValueError, match="tick_time"):
         Decider(make_config()).decide(math.nan, sample(0), GOOD, TRAINED)
+
+
+@pytest.mark.parametrize(
+    ("code", "case"), [(code, i) for code, cases in CASES.items() for i in range(len(cases))]
+)
+def test_warm_between_ticks_changes_no_decision_and_no_fault_state(code: str, case: int) -> None:
+    """:meth:`Decider.warm` (the loop's cache warm-up, docs/method.md §9) before every tick of a run
+    with each fault, and a stuck channel, gives every decision and the monitor's state as without it."""
+    fault = CASES[code][case]
+    warmed, plain = Decider(make_config()), Decider(make_config())
+    warmed.warm()  # before the first tick: nothing to warm, and no error
+    stuck = np.array([5.0, 5.0, 5.0])
+    for k in range(60):
+        r, facts, changes = GOOD, TRAINED, {}
+        if 8 <= k < 11 or k == 14:
+            r, facts, changes = fault.r, fault.facts, fault.changes
+        elif 20 <= k < 45:
+            changes = {"values": stuck}  # unchanged for over stuck_s: CHANNEL_STALE
+        a = warmed.decide(k * DT, sample(k, **changes), r, facts)
+        b = plain.decide(k * DT, sample(k, **changes), r, facts)
+        assert a == b, k
+        warmed.warm()
+    assert warmed.monitor.details == plain.monitor.details
+    assert warmed.monitor._last_fired == plain.monitor._last_fired
+    for cw, cp in zip(warmed.monitor.checks, plain.monitor.checks, strict=True):
+        for counter in ("counter", "frames", "dropped"):
+            if hasattr(cw, counter):
+                rw, rp = getattr(cw, counter), getattr(cp, counter)
+                assert (rw.total, list(rw._events)) == (rp.total, list(rp._events)), cw.code
+    assert "CHANNEL_STALE" in plain.monitor.details
