@@ -13,5 +13,10 @@ import os as _os
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 _os.environ.setdefault("OMP_NUM_THREADS", "1")
 _os.environ.setdefault("MKL_NUM_THREADS", "1")
+# NumPy advises the kernel to back arrays of 4 MB and more with transparent huge pages. Faulting those
+# in cost training and evaluation about 40 % of their CPU time in the kernel on the virtual machines
+# measured (docs/method.md §10), and huge-page compaction is a latency risk for the loop: off, unless
+# the operator says otherwise. Results do not depend on it.
+_os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
 
 __version__ = "0.1.0"

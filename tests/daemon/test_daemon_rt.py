@@ -22,10 +22,10 @@ from exo_daemon.gvf import GVFBank
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _child(code: str) -> object:
+def _child(code: str, env: dict[str, str] | None = None) -> object:
     out = subprocess.run(
         [sys.executable, "-c", code],
-        env={**os.environ, "PYTHONPATH": str(REPO)},
+        env={**(os.environ if env is None else env), "PYTHONPATH": str(REPO)},
         capture_output=True,
         text=True,
         timeout=120,
@@ -174,3 +174,15 @@ def test_malloc_arenas_are_capped_on_glibc() -> None:
         "import json; from exo_daemon.daemon.rt import limit_malloc_arenas; print(json.dumps(limit_malloc_arenas(2)))"
     )
     assert got is (platform.libc_ver()[0] == "glibc")
+
+
+def test_numpy_huge_page_advice_is_off_unless_the_operator_set_it() -> None:
+    """Importing the package turns NumPy's transparent-huge-page advice off (docs/method.md §10), before
+    NumPy reads it; an operator's own ``NUMPY_MADVISE_HUGEPAGE`` wins."""
+    code = """
+import json, exo_daemon, numpy
+print(json.dumps(numpy._core.multiarray._set_madvise_hugepage(False)))
+"""
+    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    assert _child(code, env) is False
+    assert _child(code, {**env, "NUMPY_MADVISE_HUGEPAGE": "1"}) is True
