@@ -26,6 +26,7 @@ MODEL_SUFFIX = ".safetensors"
 
 def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register the ``train`` subcommand."""
+    from exo_daemon.evaluation import cli as eval_cli
     from exo_daemon.evaluation import sources
     from exo_daemon.evaluation.cli import DEFAULT_HUGADB
 
@@ -37,7 +38,7 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--dataset", required=True, choices=sources.DATASETS)
     p.add_argument("--data", metavar="DIR", help=f"dataset folder (hugadb default: {DEFAULT_HUGADB})")
     p.add_argument("--out", metavar="MODEL", required=True, help=f"the model file to write ({MODEL_SUFFIX})")
-    p.add_argument("--montage", choices=("full", "acc_emg"), help="HuGaDB montage (hugadb, logs of HuGaDB)")
+    p.add_argument("--montage", choices=eval_cli.MONTAGES, help=eval_cli.MONTAGE_HELP)
     p.add_argument("--config", metavar="PATH", help="a config file instead of the dataset's packaged one")
     p.add_argument("--participants", nargs="+", metavar="ID", help="participant ids (default: all)")
     p.add_argument("--nets", help="comma-separated nets to train (default: the config's policy.net)")
@@ -88,7 +89,15 @@ def run_train(args: argparse.Namespace) -> int:
                     args.montage or "full", args.scenario)
         for p in pids
     ]  # fmt: skip
-    done, failed = run_tasks(sense_task, tasks, None, args.jobs, args.scheduler, desc="label-free stages")
+    done, failed = run_tasks(
+        sense_task,
+        tasks,
+        None,
+        args.jobs,
+        args.scheduler,
+        desc="label-free stages",
+        name=lambda t: t.participant,
+    )
     if failed:
         for i, why in sorted(failed.items()):
             print(f"exo-daemon train: participant {pids[i]}: {why}", file=sys.stderr)

@@ -12,6 +12,7 @@ session files in session order; each file is resampled to the loop rate on its o
 from __future__ import annotations
 
 import csv
+import logging
 import math
 import re
 from collections.abc import Sequence
@@ -32,6 +33,7 @@ from .resample import resample_file, resample_ratio
 MONTAGE_FILE = "montage.yaml"
 UNIFORM_TOLERANCE = 0.01  # a step of t further than 1 % from the mean step: interpolated onto a grid first
 FORMAT_DOC = "docs/datasets.md"
+log = logging.getLogger(__name__)
 _NAME_RE = re.compile(r"^(?P<pid>.+)_(?P<session>[^_]+)\.csv$", re.IGNORECASE)
 
 
@@ -219,7 +221,15 @@ def load_participant(
     files = participant_files(root).get(pid)
     if not files:
         raise CsvFormatError(f"{root}: no recordings of participant {pid!r} (<participant>_<session>.csv)")
-    parts = [resample(read_file(p, config), config) for p in files]
+    read = [read_file(p, config) for p in files]
+    empty = {name: sum(name in f.missing for f in read) for name in config.montage.names}
+    if any(empty.values()):
+        log.warning(
+            "csv participant %s: %s; the pipeline holds a missing signal at mid-range (docs/datasets.md)",
+            pid,
+            ", ".join(f"{name} empty in {k} of {len(read)} files" for name, k in empty.items() if k),
+        )
+    parts = [resample(f, config) for f in read]
     return np.concatenate([v for v, _ in parts]), np.concatenate([y for _, y in parts])
 
 

@@ -26,12 +26,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from exo_daemon.config import Config, ConfigError, digest, load_config, packaged_config
+from exo_daemon.model import ModelError
 
 from . import sources, variant
 from .protocols import PROTOCOLS
 
 ALL_NETS = ("control", "input_gvf", "latent_gvf", *variant.VARIANT_NETS, "windowed_latent_gvf")
 DEFAULT_HUGADB = "../shared/data/hugadb"
+MONTAGES = ("full", "acc_emg")
+MONTAGE_HELP = "HuGaDB montage (--dataset hugadb, or logs recorded from HuGaDB; default full)"
 
 
 def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -44,9 +47,15 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--dataset", required=True, choices=sources.DATASETS)
     p.add_argument("--data", metavar="DIR", help=f"dataset folder (hugadb default: {DEFAULT_HUGADB})")
     p.add_argument("--out", metavar="DIR", required=True, help="where the report and figures go")
-    p.add_argument("--montage", choices=("full", "acc_emg"), help="HuGaDB montage (hugadb, logs of HuGaDB)")
+    p.add_argument("--montage", choices=MONTAGES, help=MONTAGE_HELP)
     p.add_argument("--participants", nargs="+", metavar="ID", help="participant ids (default: all)")
-    p.add_argument("--nets", default=",".join(ALL_NETS), help="comma-separated nets (default: all five)")
+    p.add_argument(
+        "--nets",
+        default=",".join(ALL_NETS),
+        help="comma-separated nets (default: prequential every one of "
+        f"{', '.join(ALL_NETS)}; split and lopo the paper's three and windowed_latent_gvf; frozen the "
+        "nets the --init model holds)",
+    )
     p.add_argument("--seeds", type=int, default=1, help="repetitions with different seeds (default 1)")
     p.add_argument("--jobs", type=int, default=2, help="parallel worker processes (default 2)")
     p.add_argument(
@@ -94,6 +103,11 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _config(args: argparse.Namespace) -> Config:
+    if args.montage and args.dataset in ("synthetic", "csv"):
+        raise sources.SourceError(
+            f"--montage is HuGaDB's (hugadb, logs); --dataset {args.dataset} has its own montage "
+            + ("(the folder's montage.yaml, docs/datasets.md)" if args.dataset == "csv" else "(the paper's)")
+        )
     if args.config:
         return load_config(args.config)
     if args.dataset == "csv":  # the folder's own montage.yaml (docs/datasets.md)
@@ -384,13 +398,42 @@ def run_eval(args: argparse.Namespace) -> int:
 HELDOUT_DEFAULT_NETS = ("control", "input_gvf", "latent_gvf", "windowed_latent_gvf")
 
 
+def _frozen_nets(args: argparse.Namespace, config: Config, nets: list[str]) -> list[str]:
+    """The nets ``--protocol frozen`` decides with: ``--nets`` if given, else every net the ``--init``
+    model holds; the model is read and checked against ``config`` here, before any data are loaded."""
+    from exo_daemon.model import check_compatible, load_model
+
+    if not args.init:
+        raise sources.SourceError("--protocol frozen needs --init MODEL")
+    model = load_model(args.init)
+    check_compatible(model, config)
+    held = [n for n in model.header.get("nets", []) if n in ALL_NETS]
+    if args.nets == ",".join(ALL_NETS):  # not given
+        if not held:
+            raise ModelError(f"model {model.path}: holds no policy net")
+        return held
+    missing = [n for n in nets if n not in held]
+    if missing:
+        raise sources.SourceError(
+            f"--nets: model {model.path} holds no {missing} net (it has {held}); leave --nets out to "
+            "decide with the model's own nets"
+        )
+    return nets
+
+
 def _run_heldout(
     args: argparse.Namespace, config: Config, nets: list[str], pids: list[str], data: str
 ) -> int:
     """``--protocol split|lopo|frozen``: tasks, report.json and report.md in ``--out``."""
     import dataclasses
 
-    from .heldout import build_heldout_report, make_heldout_tasks, render_heldout_markdown, run_heldout
+    from .heldout import (
+        NO_BASELINES,
+        build_heldout_report,
+        make_heldout_tasks,
+        render_heldout_markdown,
+        run_heldout,
+    )
     from .report import to_json
 
     if args.nets == ",".join(ALL_NETS):  # not given: the paper's three and the deployed windowed net
@@ -399,9 +442,12 @@ def _run_heldout(
         print(f"exo-daemon eval: --protocol {args.protocol} runs one pipeline; drop {variant.VARIANT_NETS}",
               file=sys.stderr)  # fmt: skip
         return 2
-    if args.protocol == "frozen" and not args.init:
-        print("exo-daemon eval: --protocol frozen needs --init MODEL", file=sys.stderr)
-        return 2
+    if args.protocol == "frozen":
+        try:
+            nets = _frozen_nets(args, config, nets)
+        except (sources.SourceError, ModelError) as err:
+            print(f"exo-daemon eval: {err}", file=sys.stderr)
+            return 2
     if args.protocol == "lopo" and len(pids) < 2:
         print("exo-daemon eval: lopo needs at least two participants", file=sys.stderr)
         return 2
@@ -439,5 +485,7 @@ def _run_heldout(
         print(
             f"{'baseline ' + base:>20}: {100 * e['accuracy']['mean']:.1f} % (balanced {100 * e['balanced_accuracy']['mean']:.1f} %)"
         )
+    if not report["baselines"]:
+        print(NO_BASELINES.get(args.protocol, "no baselines in this run"))
     print(f"wrote {out / 'report.json'} and {out / 'report.md'} in {meta['wall_s']} s")
     return 1 if failures else 0

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import sys
+import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from functools import partial
@@ -67,16 +68,25 @@ def run_tasks(
     scheduler: str | None = None,
     desc: str = "tasks",
     on_result: Callable[[int, Any], None] | None = None,
+    name: Callable[[T], str] = lambda task: "",
 ) -> Results:
     """Run ``fn(task, shared)`` for every task; ``({index: result}, {index: error})``.
 
     ``fn`` must be importable by name (a module-level function) so that workers can run it.
     ``on_result(index, result)`` runs here, in the caller's process, as each result arrives.
+    Progress goes to stderr: a bar on a terminal, else a line per finished task (``name(task)``).
     """
     bar = tqdm(total=len(tasks), desc=desc, unit="task", file=sys.stderr, disable=None)
+    started, count = time.monotonic(), 0
 
     def finished(i: int, result: Any) -> None:
+        nonlocal count
+        count += 1
         bar.update(1)
+        if bar.disable:  # stderr is no terminal (a log file, a job queue): a line per task, not a bar
+            state = "failed" if result is _FAILED else "done"
+            print(f"{desc}: {count}/{len(tasks)} ({name(tasks[i]) or f'task {i}'} {state}) after "
+                  f"{time.monotonic() - started:.0f} s", file=sys.stderr, flush=True)  # fmt: skip
         if on_result is not None and result is not _FAILED:
             on_result(i, result)
 

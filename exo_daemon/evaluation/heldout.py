@@ -120,7 +120,9 @@ def run_heldout(
     ]  # fmt: skip
     sensed: dict[str, SensedRecording] = {}
     if stage1:
-        done, failed = run_tasks(sense_task, stage1, None, jobs, scheduler, desc="label-free stages")
+        done, failed = run_tasks(
+            sense_task, stage1, None, jobs, scheduler, desc="label-free stages", name=_task_name
+        )
         sensed = {stage1[i].participant: rec for i, rec in done.items()}
         failures.update({f"sense_{stage1[i].participant}": why for i, why in failed.items()})
     wall["label_free_stages"] = round(time.monotonic() - t0, 1)
@@ -130,11 +132,22 @@ def run_heldout(
         write_participant(tasks[i].out, tasks[i].participant, tasks[i].seed, text)
 
     done, failed = run_tasks(
-        run_heldout_task, tasks, sensed or None, jobs, scheduler, desc="participants", on_result=write
+        run_heldout_task,
+        tasks,
+        sensed or None,
+        jobs,
+        scheduler,
+        desc="participants",
+        on_result=write,
+        name=_task_name,
     )
     failures.update({f"{tasks[i].participant}_seed{tasks[i].seed}": why for i, why in failed.items()})
     wall["participant_tasks"] = round(time.monotonic() - t0, 1)
     return [json.loads(done[i]) for i in sorted(done)], failures, wall
+
+
+def _task_name(task: HeldoutTask) -> str:
+    return task.participant if task.protocol == "sense" else f"{task.participant} seed {task.seed}"
 
 
 def make_heldout_tasks(
@@ -240,12 +253,22 @@ def paired_stats(report: dict[str, Any], nets: Sequence[str], deployed: str) -> 
         "min_reachable_p": stats.min_signed_rank_p(n) if n else float("nan"),
         "kruskal_p_as_the_paper": kw[1],
         "note": (
-            f"with n = {n} participants the exact two-sided signed-rank p cannot go below "
+            f"With n = {n} participant{'s' if n != 1 else ''} the exact two-sided signed-rank p cannot go below "
             f"{stats.min_signed_rank_p(n):.4g}"
             if n
             else "no participants"
         ),
     }
+
+
+NO_BASELINES = {
+    "frozen": "No baselines: each is trained on data, and `frozen` has only the model, not what it was "
+    "trained on. `lopo` trains the baselines and the nets on the same participants."
+}
+
+
+def _p(p: float) -> str:
+    return f"p = {p:.3g}" if np.isfinite(p) else "not computed (it needs two nets and two participants)"
 
 
 def _pct(s: dict[str, Any]) -> str:
@@ -280,11 +303,13 @@ def render_heldout_markdown(report: dict[str, Any]) -> str:
         lines.append(
             f"| baseline: {base} | {_pct(e['accuracy'])} | {_pct(e['balanced_accuracy'])} | | | | | |"
         )
+    if not report["baselines"]:
+        lines += ["", NO_BASELINES.get(proto, "No baselines in this run.")]
     st = report["stats"]
     lines += [
         "",
-        f"Friedman across the nets: p = {st['friedman_p']:.3g}. {st['note']}. Kruskal-Wallis across the "
-        f"paper's three nets (as the paper): p = {st['kruskal_p_as_the_paper']:.3g}.",
+        f"Friedman across the nets: {_p(st['friedman_p'])}. {st['note']}. Kruskal-Wallis across the "
+        f"paper's three nets (as the paper): {_p(st['kruskal_p_as_the_paper'])}.",
         "",
         "| pair | mean difference (points) | paired bootstrap 95 % CI | Wilcoxon p (Holm) |",
         "|---|---|---|---|",

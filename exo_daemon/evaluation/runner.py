@@ -178,6 +178,7 @@ def run_all(
         done, failed = run_tasks(
             run_task, tasks, None, jobs, scheduler, desc="participants",
             on_result=lambda i, text: write_participant(tasks[i].out, tasks[i].participant, tasks[i].seed, text),
+            name=lambda task: f"{task.participant} seed {task.seed}",
         )  # fmt: skip
     finally:
         torch.set_num_threads(threads)

@@ -29,7 +29,9 @@ def _report(out: Path) -> dict[str, Any]:
     return dict(json.loads((out / "report.json").read_text(encoding="utf-8")))
 
 
-def test_train_and_every_protocol_run_on_the_example_folder(tmp_path: Path) -> None:
+def test_train_and_every_protocol_run_on_the_example_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     config = cr.load_montage(EXAMPLE)
     pids = cr.list_participants(EXAMPLE)
     steps = {p: sources.csv_ticks(EXAMPLE, p, config, STEPS).steps for p in pids}
@@ -54,10 +56,22 @@ def test_train_and_every_protocol_run_on_the_example_folder(tmp_path: Path) -> N
     train = ["train", *common[:-2], *nets, "--participants", *pids[:-1], "--out", str(model)]
     assert main(train) == 0 and model.stat().st_size > 0
     frozen = tmp_path / "frozen"
-    argv = ["eval", *common, *nets, "--protocol", "frozen", "--init", str(model), "--participants", pids[-1]]
-    assert main([*argv, "--out", str(frozen)]) == 0
-    held = _report(frozen)["nets"]["windowed_latent_gvf"]["heldout"]["accuracy"]["per_participant"]
+    argv = ["eval", *common, "--protocol", "frozen", "--init", str(model), "--participants", pids[-1]]
+    capsys.readouterr()
+    assert main([*argv, "--out", str(frozen)]) == 0  # no --nets: the nets the model holds
+    report = _report(frozen)
+    assert list(report["nets"]) == ["control", "windowed_latent_gvf"] and report["baselines"] == {}
+    held = report["nets"]["windowed_latent_gvf"]["heldout"]["accuracy"]["per_participant"]
     assert set(held) == {pids[-1]}
+    assert "No baselines" in capsys.readouterr().out
+    text = (frozen / "report.md").read_text(encoding="utf-8")
+    assert "No baselines" in text and "Friedman across the nets: not computed" in text
+    assert main([*argv, "--nets", "latent_gvf", "--out", str(tmp_path / "none")]) == 2  # before any data
+    err = capsys.readouterr().err
+    assert "--nets: model" in err and "holds no ['latent_gvf'] net" in err and "label-free" not in err
+    assert not (tmp_path / "none").exists()
+    assert main(["eval", *common, "--montage", "acc_emg", "--out", str(tmp_path / "m2")]) == 2
+    assert "--montage is HuGaDB's" in capsys.readouterr().err
 
 
 def test_a_malformed_folder_fails_with_the_reason(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -82,6 +82,23 @@ def test_sessions_concatenate_in_numeric_order(tmp_path: Path) -> None:
     assert np.allclose(values[:, 0], np.repeat([0.1, 0.2, 0.3], 40))  # at 33 Hz already: untouched
 
 
+def test_a_participant_with_empty_signals_is_loaded_with_a_warning_naming_them(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    def session(z: str) -> str:
+        return "t,x,z,terrain\n" + "".join(f"{k / 33},0.1,{z},flat\n" for k in range(40))
+
+    root = _folder(tmp_path, {"p_1.csv": session("1.0"), "p_2.csv": session(""), "q_1.csv": session("2.0")})
+    config = cr.load_montage(root)
+    with caplog.at_level("WARNING", logger=cr.__name__):
+        values, _ = cr.load_participant(root, "p", config)
+        cr.load_participant(root, "q", config)
+    assert np.isnan(values[40:, 1]).all() and not np.isnan(values[:40]).any()
+    assert [r.getMessage().split(";")[0] for r in caplog.records] == [
+        "csv participant p: z empty in 1 of 2 files"
+    ]
+
+
 def test_each_file_is_resampled_with_the_shared_anti_aliasing_filter(tmp_path: Path) -> None:
     rate = 200.0
     t = np.arange(1000) / rate

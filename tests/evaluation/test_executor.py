@@ -55,6 +55,24 @@ def test_every_executor_gives_the_same_results_and_reports_the_failure(scheduler
         assert list(failed) == [2] and "ValueError: task three is bad" in failed[2]
 
 
+def test_without_a_terminal_each_finished_task_is_one_progress_line(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """Under capture stderr is no terminal: no bar, a line per task instead (a log file shows progress)."""
+    run_tasks(scaled_sum, [1, 2, 3, 4], {"x": np.ones(2)}, jobs=1, desc="participants")
+    run_tasks(scaled_sum, [3, 5], {"x": np.ones(2)}, jobs=1, desc="stages", name=lambda t: f"p{t}")
+    lines = capsys.readouterr().err.splitlines()
+    assert [line.split(" after ")[0] for line in lines] == [
+        "participants: 1/4 (task 0 done)",
+        "participants: 2/4 (task 1 done)",
+        "participants: 3/4 (task 2 failed)",
+        "participants: 4/4 (task 3 done)",
+        "stages: 1/2 (p3 failed)",
+        "stages: 2/2 (p5 done)",
+    ]
+    assert all(line.endswith(" s") for line in lines)
+
+
 def test_eval_lopo_on_a_dask_cluster_equals_local_processes(tmp_path: Path, scheduler: str) -> None:
     cfg = tmp_path / "small.yaml"
     mapping = to_mapping(config_from_dict(SMALL))
