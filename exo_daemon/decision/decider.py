@@ -80,12 +80,11 @@ class Decider:
         self._last: tuple[float, SampleSet, TickResult | None, LoopFacts] | None = None
 
     def warm(self) -> None:
-        """The safety checks and the vote's check once more on the last tick's inputs, results
-        discarded (:meth:`.safety.SafetyMonitor.warm`; docs/method.md §9). Changes nothing; a no-op
-        before the first tick."""
+        """The safety checks (the policy output's among them) once more on the last tick's inputs,
+        results discarded (:meth:`.safety.SafetyMonitor.warm`; docs/method.md §9). Changes nothing; a
+        no-op before the first tick."""
         if self._last is not None:
             self.monitor.warm(*self._last)
-            policy_vote(self._last[2], len(self.terrains))
 
     def decide(
         self, tick_time: float, sample_set: SampleSet, result: TickResult | None, facts: LoopFacts = NO_FACTS
