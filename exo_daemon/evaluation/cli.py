@@ -480,11 +480,11 @@ def _run_heldout(
     for net in nets:
         h = report["nets"][net]["heldout"]
         print(f"{net:>20}: held out {100 * h['accuracy']['mean']:.1f} % (balanced "
-              f"{100 * h['balanced_accuracy']['mean']:.1f} %), gate {100 * report['nets'][net]['gate']['accuracy']:.1f} %")  # fmt: skip
+              f"{100 * h['balanced_accuracy']['mean']:.1f} %, steady state "
+              f"{100 * h['steady_state_accuracy']['mean']:.1f} %), gate {100 * report['nets'][net]['gate']['accuracy']:.1f} %")  # fmt: skip
     for base, e in report["baselines"].items():
-        print(
-            f"{'baseline ' + base:>20}: {100 * e['accuracy']['mean']:.1f} % (balanced {100 * e['balanced_accuracy']['mean']:.1f} %)"
-        )
+        print(f"{'baseline ' + base:>20}: {100 * e['accuracy']['mean']:.1f} % (balanced "
+              f"{100 * e['balanced_accuracy']['mean']:.1f} %, steady state {100 * e['steady_state_accuracy']['mean']:.1f} %)")  # fmt: skip
     if not report["baselines"]:
         print(NO_BASELINES.get(args.protocol, "no baselines in this run"))
     print(f"wrote {out / 'report.json'} and {out / 'report.md'} in {meta['wall_s']} s")

@@ -193,6 +193,9 @@ def _summary(per: dict[str, float]) -> dict[str, Any]:
     }
 
 
+#: Per participant, summarized; the steady-state and transition accuracies (:func:`.protocols.scores`)
+#: are NaN in a report whose results predate them.
+SCORE_FIELDS = ("accuracy", "balanced_accuracy", "steady_state_accuracy", "transition_accuracy")
 GATE_FIELDS = ("accuracy", "balanced_accuracy", "transition_latency_s_median", "false_switches_per_min",
                "transitions_reached")  # fmt: skip
 
@@ -212,8 +215,7 @@ def build_heldout_report(
         for part in ("heldout", "adapted"):
             if any(part in r["nets"][net] for r in results):
                 entry[part] = {
-                    f: _summary(_by_participant(results, "nets", net, part, f))
-                    for f in ("accuracy", "balanced_accuracy")
+                    f: _summary(_by_participant(results, "nets", net, part, f)) for f in SCORE_FIELDS
                 }
                 entry[part]["per_terrain"] = [
                     _summary(_by_participant(results, "nets", net, part, "per_terrain", i))["mean"]
@@ -228,8 +230,7 @@ def build_heldout_report(
         report["nets"][net] = entry
     for base in sorted({b for r in results for b in r.get("baselines", {})}):
         report["baselines"][base] = {
-            f: _summary(_by_participant(results, "baselines", base, f))
-            for f in ("accuracy", "balanced_accuracy")
+            f: _summary(_by_participant(results, "baselines", base, f)) for f in SCORE_FIELDS
         }
     report["stats"] = paired_stats(report, nets, deployed)
     return report
@@ -271,9 +272,16 @@ def _p(p: float) -> str:
     return f"p = {p:.3g}" if np.isfinite(p) else "not computed (it needs two nets and two participants)"
 
 
-def _pct(s: dict[str, Any]) -> str:
-    m, sd = s.get("mean", float("nan")), s.get("sd", float("nan"))
+def _pct(s: dict[str, Any] | None) -> str:
+    m, sd = (s or {}).get("mean", float("nan")), (s or {}).get("sd", float("nan"))
+    if not np.isfinite(m):
+        return "—"
     return f"{100 * m:.1f} ± {100 * sd:.1f}" if np.isfinite(sd) else f"{100 * m:.1f}"
+
+
+def _mean_pct(s: dict[str, Any] | None) -> str:
+    m = (s or {}).get("mean", float("nan"))
+    return f"{100 * m:.1f}" if np.isfinite(m) else "—"
 
 
 def render_heldout_markdown(report: dict[str, Any]) -> str:
@@ -284,24 +292,27 @@ def render_heldout_markdown(report: dict[str, Any]) -> str:
         "",
         f"Participants {', '.join(report['participants'])}; seeds {report['seeds']}; deployed net "
         f"`{deployed}`. Every score is on ticks the scored model did not learn from "
-        "(mean ± sd across participants, seeds averaged first; int8 votes).",
+        "(mean ± sd across participants, seeds averaged first; int8 votes). Steady state: the ticks at "
+        "least 1 s from every label change; transitions: the others.",
         "",
-        "| row | accuracy % | balanced accuracy % | adapted accuracy % | gate accuracy % | "
-        "gate latency s (median) | false switches / min | int8 = float % |",
-        "|---|---|---|---|---|---|---|---|",
+        "| row | accuracy % | balanced accuracy % | steady-state % | transitions % | adapted accuracy % | "
+        "gate accuracy % | gate latency s (median) | false switches / min | int8 = float % |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for net, e in report["nets"].items():
         h, g = e["heldout"], e["gate"]
         ad = _pct(e["adapted"]["accuracy"]) if "adapted" in e else "—"
         name = f"**{net}** (deployed)" if net == deployed else net
         lines.append(
-            f"| {name} | {_pct(h['accuracy'])} | {_pct(h['balanced_accuracy'])} | {ad} | "
+            f"| {name} | {_pct(h['accuracy'])} | {_pct(h['balanced_accuracy'])} | "
+            f"{_mean_pct(h.get('steady_state_accuracy'))} | {_mean_pct(h.get('transition_accuracy'))} | {ad} | "
             f"{100 * g['accuracy']:.1f} | {g['transition_latency_s_median']:.2f} | "
             f"{g['false_switches_per_min']:.2f} | {100 * e['int8_agreement']:.2f} |"
         )
     for base, e in report["baselines"].items():
         lines.append(
-            f"| baseline: {base} | {_pct(e['accuracy'])} | {_pct(e['balanced_accuracy'])} | | | | | |"
+            f"| baseline: {base} | {_pct(e['accuracy'])} | {_pct(e['balanced_accuracy'])} | "
+            f"{_mean_pct(e.get('steady_state_accuracy'))} | {_mean_pct(e.get('transition_accuracy'))} | | | | | |"
         )
     if not report["baselines"]:
         lines += ["", NO_BASELINES.get(proto, "No baselines in this run.")]

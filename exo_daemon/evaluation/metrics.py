@@ -179,6 +179,29 @@ def balanced_accuracy(pred: ArrayLike, labels: ArrayLike, n_classes: int) -> flo
     return float(recall[present].mean()) if present.any() else math.nan
 
 
+def steady_state_mask(labels: ArrayLike, margin: int) -> NDArray[np.bool_]:
+    """True on the labelled ticks whose label holds from ``margin`` ticks before to ``margin`` after.
+
+    The window is clipped at the recording's ends (an end is not a change); a change to or from an
+    unlabelled tick counts as a change. The other labelled ticks are the transition ticks. This is the
+    steady state of the locomotion-mode literature, which scores it apart from the transitions
+    (Huang et al. 2011; docs/method.md §6).
+    """
+    if margin < 0:
+        raise ValueError(f"margin must be >= 0 ticks; got {margin}")
+    y = np.asarray(labels, dtype=np.int64).ravel()
+    steady = np.zeros(y.size, dtype=bool)
+    starts = np.flatnonzero(np.r_[True, y[1:] != y[:-1]])
+    ends = np.r_[starts[1:], y.size]
+    for s, e in zip(starts, ends, strict=True):
+        if y[s] == UNLABELED:
+            continue
+        lo = s if s == 0 else s + margin
+        hi = e if e == y.size else e - margin
+        steady[lo : max(lo, hi)] = True
+    return steady
+
+
 def _streams(modes: ArrayLike, labels: ArrayLike) -> tuple[IntArray, IntArray]:
     m = np.asarray(modes, dtype=np.int64).ravel()
     y = np.asarray(labels, dtype=np.int64).ravel()

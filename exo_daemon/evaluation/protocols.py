@@ -47,6 +47,7 @@ from .sources import TickSource, stream_labels
 
 PROTOCOLS = ("prequential", "split", "lopo", "frozen")
 LDA_WINDOW = 10  # ticks: ~300 ms at 33 Hz, the standard analysis window
+STEADY_STATE_S = 1.0  # a tick this close to a label change is a transition tick (docs/method.md §6)
 IntArray = NDArray[np.int64]
 
 
@@ -74,15 +75,26 @@ def split_mask(labels: IntArray, fraction: float = 2 / 3) -> NDArray[np.bool_]:
 
 
 def scores(
-    pred: IntArray, labels: IntArray, n_terrains: int, mask: NDArray[np.bool_] | None = None
-) -> dict[str, Any]:
-    """Accuracy, balanced accuracy and per-terrain recall of ``pred`` on the (masked) labelled ticks."""
+    pred: IntArray, labels: IntArray, n_terrains: int, mask: NDArray[np.bool_] | None = None,
+    rate_hz: float | None = None,
+) -> dict[str, Any]:  # fmt: skip
+    """Accuracy, balanced accuracy and per-terrain recall of ``pred`` on the (masked) labelled ticks.
+
+    With ``rate_hz``, also the accuracy on the steady-state ticks (at least :data:`STEADY_STATE_S` from
+    every label change, :func:`.metrics.steady_state_mask` of the whole label stream) and on the rest,
+    the transition ticks; the accuracy is their tick-weighted mean.
+    """
     y = labels if mask is None else np.where(mask, labels, metrics.UNLABELED)
-    return {
+    out: dict[str, Any] = {
         "accuracy": metrics.accuracy(pred, y),
         "balanced_accuracy": metrics.balanced_accuracy(pred, y, n_terrains),
         "per_terrain": [float(v) for v in metrics.per_class_recall(pred, y, n_terrains)],
     }
+    if rate_hz is not None:
+        steady = metrics.steady_state_mask(labels, round(STEADY_STATE_S * rate_hz))
+        out["steady_state_accuracy"] = metrics.accuracy(pred, np.where(steady, y, metrics.UNLABELED))
+        out["transition_accuracy"] = metrics.accuracy(pred, np.where(steady, metrics.UNLABELED, y))
+    return out
 
 
 def gate_scores(
@@ -210,7 +222,7 @@ def net_entry(
 ) -> dict[str, Any]:
     votes = probs.argmax(axis=1).astype(np.int64)
     entry: dict[str, Any] = {
-        "heldout": scores(votes, labels, len(config.terrains), mask),
+        "heldout": scores(votes, labels, len(config.terrains), mask, config.loop.rate_hz),
         "gate": gate_scores(probs, labels, config, mask),
     }
     if fp32 is not None:
@@ -239,7 +251,7 @@ def run_lopo(
     train(config, train_recs, pipe, opts, seed)
     timing["train"] = clock() - t0
     t0 = clock()
-    y, k = test.labels, len(config.terrains)
+    y, k, rate = test.labels, len(config.terrains), config.loop.rate_hz
     probs, fp32 = frozen_decisions(pipe, test)
     out: dict[str, Any] = {
         "participant": test.participant,
@@ -255,7 +267,7 @@ def run_lopo(
         again.start_from(start_arrays(pipe.state_arrays()))
         live = prequential_probs(again, adapted)[pipe.deployed]
         entry = out["nets"][pipe.deployed]
-        entry["adapted"] = scores(live.argmax(axis=1).astype(np.int64), y, k)
+        entry["adapted"] = scores(live.argmax(axis=1).astype(np.int64), y, k, rate_hz=rate)
         entry["adapted_gate"] = gate_scores(live, y, config)
         timing["adapted"] = clock() - t0
     t0 = clock()
@@ -263,10 +275,10 @@ def run_lopo(
         train_states = [r.states for r in train_recs]
         train_labels = [r.labels for r in train_recs]
         out["baselines"] = {
-            "majority": scores(majority_votes(train_labels, y.size), y, k),
-            "lda": scores(lda_votes(train_states, train_labels, test.states), y, k),
+            "majority": scores(majority_votes(train_labels, y.size), y, k, rate_hz=rate),
+            "lda": scores(lda_votes(train_states, train_labels, test.states), y, k, rate_hz=rate),
             "lda_net_windows": scores(
-                lda_votes(train_states, train_labels, test.states, config.policy.windows), y, k
+                lda_votes(train_states, train_labels, test.states, config.policy.windows), y, k, rate_hz=rate
             ),
         }
         timing["baselines"] = clock() - t0
@@ -281,7 +293,7 @@ def run_split(config: Config, ticks: TickSource, nets: Sequence[str], seed: int)
     learn = split_mask(labels)
     test_mask = ~learn
     probs = prequential_probs(pipe, ticks, learn)
-    k = len(config.terrains)
+    k, rate = len(config.terrains), config.loop.rate_hz
     out: dict[str, Any] = {
         "participant": ticks.participant,
         "seed": seed,
@@ -292,10 +304,10 @@ def run_split(config: Config, ticks: TickSource, nets: Sequence[str], seed: int)
     rec = _states(config, ticks)
     train_lab = np.where(learn, labels, -1)
     out["baselines"] = {
-        "majority": scores(majority_votes([train_lab], labels.size), labels, k, test_mask),
-        "lda": scores(lda_votes([rec], [train_lab], rec), labels, k, test_mask),
+        "majority": scores(majority_votes([train_lab], labels.size), labels, k, test_mask, rate),
+        "lda": scores(lda_votes([rec], [train_lab], rec), labels, k, test_mask, rate),
         "lda_net_windows": scores(
-            lda_votes([rec], [train_lab], rec, config.policy.windows), labels, k, test_mask
+            lda_votes([rec], [train_lab], rec, config.policy.windows), labels, k, test_mask, rate
         ),
     }
     out["learn_ticks"] = int(learn.sum())

@@ -215,3 +215,28 @@ def test_false_switches_per_min_hand_case() -> None:
     assert math.isnan(m.false_switches_per_min([0, 1], [-1, -1], 2.0))
     with pytest.raises(ValueError, match="differ in length"):
         m.false_switches_per_min([0, 1], [0], 2.0)
+
+
+def test_steady_state_mask_hand_case() -> None:
+    y = np.array([0] * 6 + [1] * 3 + [2] * 7 + [-1] * 2 + [2] * 4)
+    got = m.steady_state_mask(y, 2)
+    # terrain 0 from the recording's start (no change before it) to 2 ticks before the change at 6
+    assert got[:6].tolist() == [True] * 4 + [False] * 2
+    assert not got[6:9].any()  # 3 ticks between two changes: none is 2 ticks from both
+    assert got[9:16].tolist() == [False] * 2 + [True] * 3 + [False] * 2  # the change into -1 counts
+    assert not got[16:18].any()  # unlabelled ticks are never steady
+    assert got[18:].tolist() == [False] * 2 + [True] * 2  # the recording's end is not a change
+    assert m.steady_state_mask(y, 0).tolist() == (y != -1).tolist()
+    with pytest.raises(ValueError, match="margin"):
+        m.steady_state_mask(y, -1)
+
+
+def test_steady_state_mask_matches_loop() -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(40):
+        y = np.repeat(rng.integers(-1, 4, 20), rng.integers(1, 9, 20))
+        margin = int(rng.integers(0, 5))
+        ref = [
+            y[t] != -1 and bool(np.all(y[max(0, t - margin) : t + margin + 1] == y[t])) for t in range(y.size)
+        ]
+        assert m.steady_state_mask(y, margin).tolist() == ref

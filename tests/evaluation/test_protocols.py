@@ -37,6 +37,22 @@ def test_scores_ignore_masked_and_unlabelled_ticks() -> None:
     s = protocols.scores(pred, y, 2, mask=np.array([True, False, True, True, True]))
     assert s["accuracy"] == 1.0 and s["balanced_accuracy"] == 1.0
     assert protocols.scores(pred, y, 2)["accuracy"] == 0.75
+    assert "steady_state_accuracy" not in s
+
+
+def test_scores_split_steady_state_from_transition_ticks() -> None:
+    rate = 4.0  # Hz: the steady-state margin is 1 s = 4 ticks
+    y = np.array([0] * 12 + [1] * 12)
+    pred = y.copy()
+    pred[8:16] = 1 - y[8:16]  # wrong only within 4 ticks of the change at 12
+    pred[0] = 1  # and on one steady tick
+    s = protocols.scores(pred, y, 2, rate_hz=rate)
+    assert s["steady_state_accuracy"] == pytest.approx(15 / 16)
+    assert s["transition_accuracy"] == 0.0
+    assert s["accuracy"] == pytest.approx((15 + 0) / 24)
+    # a mask scores fewer ticks, but steady state is still judged on the whole label stream
+    masked = protocols.scores(pred, y, 2, mask=np.arange(24) >= 10, rate_hz=rate)
+    assert masked["steady_state_accuracy"] == 1.0 and masked["transition_accuracy"] == 0.0
 
 
 def test_lopo_fold_scores_the_held_out_participant_only() -> None:
@@ -77,7 +93,12 @@ def test_eval_cli_lopo_and_train_then_frozen(tmp_path: Path) -> None:
         h = report["nets"][net]["heldout"]
         assert set(h["accuracy"]["per_participant"]) == {"11", "12", "13"}
         assert {"mean", "sd", "per_participant"} <= set(h["balanced_accuracy"])
+        for part in ("steady_state_accuracy", "transition_accuracy"):
+            assert set(h[part]["per_participant"]) == {"11", "12", "13"}
+            assert 0.0 <= h[part]["mean"] <= 1.0
     assert "adapted" in report["nets"]["windowed_latent_gvf"]
+    assert 0.0 <= report["baselines"]["lda"]["steady_state_accuracy"]["mean"] <= 1.0
+    assert "| steady-state % | transitions % |" in (out / "report.md").read_text()
     assert {"majority", "lda"} <= set(report["baselines"])
     assert "friedman_p" in report["stats"]
     assert {p["b"] for p in report["stats"]["pairs"]} == {"latent_gvf", "lda", "lda_net_windows"}
@@ -96,3 +117,21 @@ def test_eval_cli_lopo_and_train_then_frozen(tmp_path: Path) -> None:
                  "--jobs", "1", "--init", str(model), "--out", str(frozen)]) == 0  # fmt: skip
     assert json.loads((frozen / "report.json").read_text())["nets"]["windowed_latent_gvf"]["heldout"]
     assert main(["eval", *common, "--participants", "13", "--protocol", "frozen", "--out", str(frozen)]) == 2
+
+
+def test_a_report_from_results_without_steady_state_renders_a_dash() -> None:
+    from exo_daemon.evaluation.heldout import GATE_FIELDS, build_heldout_report, render_heldout_markdown
+
+    def result(pid: str, acc: float) -> dict[str, object]:
+        score = {"accuracy": acc, "balanced_accuracy": acc, "per_terrain": [acc, acc]}  # an older result
+        gate = dict.fromkeys(GATE_FIELDS, 0.5)
+        return {"participant": pid, "seed": 0, "nets": {"n": {"heldout": score, "gate": gate,
+                "int8_agreement": 1.0}}, "baselines": {"lda": dict(score)}}  # fmt: skip
+
+    report = build_heldout_report("lopo", [result("01", 0.9), result("02", 0.8)], "synthetic", ["a", "b"],
+                                  ["n"], "n", {"wall_s": 1.0, "jobs": 1, "code_commit": "x"})  # fmt: skip
+    assert report["nets"]["n"]["heldout"]["accuracy"]["mean"] == pytest.approx(0.85)
+    assert np.isnan(report["nets"]["n"]["heldout"]["steady_state_accuracy"]["mean"])
+    md = render_heldout_markdown(report)
+    assert "| **n** (deployed) | 85.0 ± 7.1 | 85.0 ± 7.1 | — | — | — |" in md
+    assert "| baseline: lda | 85.0 ± 7.1 | 85.0 ± 7.1 | — | — |" in md
