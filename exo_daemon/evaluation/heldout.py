@@ -284,6 +284,11 @@ def _mean_pct(s: dict[str, Any] | None) -> str:
     return f"{100 * m:.1f}" if np.isfinite(m) else "—"
 
 
+def _agreement(v: float) -> str:
+    """int8 = float in %; ``split`` decides online, where no float net's votes are kept beside it."""
+    return f"{100 * v:.2f}" if np.isfinite(v) else "— (not measured online)"
+
+
 def render_heldout_markdown(report: dict[str, Any]) -> str:
     """report.md of a held-out run: nets beside the baselines, gate figures, paired statistics."""
     proto, deployed = report["protocol"], report["deployed_net"]
@@ -307,7 +312,7 @@ def render_heldout_markdown(report: dict[str, Any]) -> str:
             f"| {name} | {_pct(h['accuracy'])} | {_pct(h['balanced_accuracy'])} | "
             f"{_mean_pct(h.get('steady_state_accuracy'))} | {_mean_pct(h.get('transition_accuracy'))} | {ad} | "
             f"{100 * g['accuracy']:.1f} | {g['transition_latency_s_median']:.2f} | "
-            f"{g['false_switches_per_min']:.2f} | {100 * e['int8_agreement']:.2f} |"
+            f"{g['false_switches_per_min']:.2f} | {_agreement(e['int8_agreement'])} |"
         )
     for base, e in report["baselines"].items():
         lines.append(

@@ -126,7 +126,7 @@ def test_a_report_from_results_without_steady_state_renders_a_dash() -> None:
         score = {"accuracy": acc, "balanced_accuracy": acc, "per_terrain": [acc, acc]}  # an older result
         gate = dict.fromkeys(GATE_FIELDS, 0.5)
         return {"participant": pid, "seed": 0, "nets": {"n": {"heldout": score, "gate": gate,
-                "int8_agreement": 1.0}}, "baselines": {"lda": dict(score)}}  # fmt: skip
+                "int8_agreement": float("nan")}}, "baselines": {"lda": dict(score)}}  # fmt: skip
 
     report = build_heldout_report("lopo", [result("01", 0.9), result("02", 0.8)], "synthetic", ["a", "b"],
                                   ["n"], "n", {"wall_s": 1.0, "jobs": 1, "code_commit": "x"})  # fmt: skip
@@ -135,3 +135,5 @@ def test_a_report_from_results_without_steady_state_renders_a_dash() -> None:
     md = render_heldout_markdown(report)
     assert "| **n** (deployed) | 85.0 ± 7.1 | 85.0 ± 7.1 | — | — | — |" in md
     assert "| baseline: lda | 85.0 ± 7.1 | 85.0 ± 7.1 | — | — |" in md
+    assert "| 0.50 | — (not measured online) |" in md  # split keeps no float votes: no int8 = float
+    assert "nan" not in md
