@@ -284,9 +284,10 @@ def _mean_pct(s: dict[str, Any] | None) -> str:
     return f"{100 * m:.1f}" if np.isfinite(m) else "—"
 
 
-def _agreement(v: float) -> str:
-    """int8 = float in %; ``split`` decides online, where no float net's votes are kept beside it."""
-    return f"{100 * v:.2f}" if np.isfinite(v) else "— (not measured online)"
+def _agreement(v: float | None) -> str:
+    """int8 = float in %; ``split`` decides online, where no float net's votes are kept beside it
+    (NaN in the report, ``null`` once written as JSON)."""
+    return f"{100 * v:.2f}" if v is not None and np.isfinite(v) else "— (not measured online)"
 
 
 def render_heldout_markdown(report: dict[str, Any]) -> str:
