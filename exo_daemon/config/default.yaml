@@ -66,8 +66,9 @@ learner:
 loop:
   rate_hz: 33.0
   spin_s: 0.0002          # busy-wait the last 0.2 ms before each deadline (lower start jitter)
-  prepare_s: 0.002        # decode the CAN frames queued so far 2 ms before each deadline (0: at tick start)
+  prepare_s: 0.003        # decode the CAN frames queued so far 3 ms before each deadline (0: at tick start)
   warm_up: true           # then re-run last tick's inference, results discarded: warm caches (docs/method.md §9)
+  warm_up_passes: 2       # times the warm-up runs before each tick (a second pass runs much faster than the first)
   cpu_affinity: []        # e.g. [1]: the loop thread alone on CPU 1, every other thread on the rest; empty: unchanged
   fifo_priority: null     # e.g. 50 for SCHED_FIFO; degrades with a log line if refused
 checkpoint:

@@ -170,8 +170,9 @@ class LoopConfig:
 
     rate_hz: float = field(default=33.0, metadata={"range": (0.0, 1000.0), "open_lo": True})
     spin_s: float = field(default=0.0002, metadata={"range": (0.0, 0.01)})  # busy-wait before a deadline
-    prepare_s: float = field(default=0.002, metadata={"range": (0.0, 0.01)})  # take frames in before it
+    prepare_s: float = field(default=0.003, metadata={"range": (0.0, 0.01)})  # take frames in before it
     warm_up: bool = True  # then re-run the tick's pure inference stages on the last inputs (caches)
+    warm_up_passes: int = field(default=2, metadata={"range": (1, 8)})  # that many times (docs/method.md §9)
     cpu_affinity: tuple[int, ...] = ()  # empty: leave the affinity alone
     fifo_priority: int | None = field(default=None, metadata={"range": (1, 99)})  # None: normal scheduler
 

@@ -467,8 +467,8 @@ class Daemon:
 
     def _prepare(self) -> None:
         """Before the deadline: decode the frames received so far, then (``loop.warm_up``) run the
-        tick's read-only inference stages and safety checks once on the last inputs
-        (:meth:`Pipeline.warm`, :meth:`Decider.warm`), so the tick finds them in the CPU's caches
+        tick's read-only inference stages and safety checks on the last inputs, ``loop.warm_up_passes``
+        times (:meth:`Pipeline.warm`, :meth:`Decider.warm`), so the tick finds them in the CPU's caches
         (docs/method.md §9). Never raises into the loop."""
         if hasattr(self.ingest, "drain"):
             try:
@@ -478,8 +478,9 @@ class Daemon:
                 log.exception("ingest drain failed before a tick: %s", err)
         if self.config.loop.warm_up:
             try:
-                self.pipeline.warm()
-                self.decider.warm()
+                for _ in range(self.config.loop.warm_up_passes):
+                    self.pipeline.warm()
+                    self.decider.warm()
             except Exception as err:
                 self.counters.tick_errors += 1
                 log.exception("cache warm-up failed before a tick: %s", err)

@@ -39,6 +39,7 @@ def test_config_objects_are_immutable() -> None:
         ({"learner": {"lr": True}}, "learner.lr", "expected a number"),
         ({"terrains": ["a", "a"]}, "terrains[1]", "duplicate"),
         ({"bogus": 1}, "bogus", "unknown key"),
+        ({"loop": {"warm_up_passes": 0}}, "loop.warm_up_passes", "allowed: [1, 8]"),
     ],
 )
 def test_bad_values_name_the_key_path_and_what_is_allowed(

@@ -160,11 +160,17 @@ def test_the_loop_drains_the_ingest_before_each_deadline_and_survives_a_failing_
     assert d.counters.tick_errors == (6 if fail else 0)
 
 
-@pytest.mark.parametrize(("warm_up", "fail"), [(True, False), (True, True), (False, False)])
-def test_the_loop_warms_the_pipeline_before_each_tick_unless_told_not_to(warm_up: bool, fail: bool) -> None:
-    """``loop.warm_up``: :meth:`Pipeline.warm`, then :meth:`Decider.warm`, run in the prepare step
-    before every tick; a failing warm-up is a counted tick error, never the end of the loop."""
-    config = small_config(loop={"warm_up": warm_up})
+@pytest.mark.parametrize(
+    ("warm_up", "passes", "fail"),
+    [(True, 1, False), (True, 2, False), (True, 3, False), (True, 2, True), (False, 2, False)],
+)
+def test_the_loop_warms_the_pipeline_before_each_tick_unless_told_not_to(
+    warm_up: bool, passes: int, fail: bool
+) -> None:
+    """``loop.warm_up``: :meth:`Pipeline.warm`, then :meth:`Decider.warm`, ``loop.warm_up_passes`` times
+    in the prepare step before every tick; a failing warm-up is a counted tick error (one a tick: the
+    passes stop), never the end of the loop."""
+    config = small_config(loop={"warm_up": warm_up, "warm_up_passes": passes})
     clock = VirtualClock()
     sets = lockstep(frames(config, 5.0), IngestCore(config), config.loop.rate_hz)
     d = Daemon(config, LockstepIngest(sets), None, clock)  # an ingest without drain()
@@ -186,6 +192,7 @@ def test_the_loop_warms_the_pipeline_before_each_tick_unless_told_not_to(warm_up
     d.start()
     d.run(n_ticks=6)
     assert d.counters.ticks == 6
-    assert warmed == ([0, 1, 2, 3, 4, 5] if warm_up else [])
-    assert checks_warmed == ([] if fail or not warm_up else [0, 1, 2, 3, 4, 5])
+    each = [k for k in range(6) for _ in range(1 if fail else passes)]  # before tick k, k ticks are done
+    assert warmed == (each if warm_up else [])
+    assert checks_warmed == ([] if fail or not warm_up else each)
     assert d.counters.tick_errors == (6 if fail else 0)
