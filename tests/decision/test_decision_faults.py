@@ -249,6 +249,7 @@ def test_warm_between_ticks_changes_no_decision_and_no_fault_state(code: str, ca
         b = plain.decide(k * DT, sample(k, **changes), r, facts)
         assert a == b, k
         warmed.warm()
+        warmed.warm()  # the loop's second pass (loop.warm_up_passes)
     assert warmed.monitor.details == plain.monitor.details
     assert warmed.monitor._last_fired == plain.monitor._last_fired
     for cw, cp in zip(warmed.monitor.checks, plain.monitor.checks, strict=True):

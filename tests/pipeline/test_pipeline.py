@@ -93,6 +93,7 @@ def test_warm_changes_nothing() -> None:
                           (b.state, b.predictions, *b.net_probs.values()), strict=True):  # fmt: skip
             assert xa.tobytes() == xb.tobytes()
         warmed.warm()
+        warmed.warm()  # the loop's second pass (loop.warm_up_passes)
         if i == 75:
             warmed.start_recording()  # windows empty again: warm skips them
             plain.start_recording()
