@@ -299,7 +299,7 @@ def render_heldout_markdown(report: dict[str, Any]) -> str:
         f"Participants {', '.join(report['participants'])}; seeds {report['seeds']}; deployed net "
         f"`{deployed}`. Every score is on ticks the scored model did not learn from "
         "(mean ± sd across participants, seeds averaged first; int8 votes). Steady state: the ticks at "
-        "least 1 s from every label change; transitions: the others.",
+        f"least {protocols.STEADY_STATE_S:g} s from every label change; transitions: the others.",
         "",
         "| row | accuracy % | balanced accuracy % | steady-state % | transitions % | adapted accuracy % | "
         "gate accuracy % | gate latency s (median) | false switches / min | int8 = float % |",
