@@ -179,6 +179,13 @@ def balanced_accuracy(pred: ArrayLike, labels: ArrayLike, n_classes: int) -> flo
     return float(recall[present].mean()) if present.any() else math.nan
 
 
+def segments(labels: ArrayLike) -> tuple[IntArray, IntArray]:
+    """Start and end (exclusive) of every maximal run of one label, in order, unlabelled runs included."""
+    y = np.asarray(labels, dtype=np.int64).ravel()
+    starts = np.flatnonzero(np.r_[True, y[1:] != y[:-1]]) if y.size else np.zeros(0, dtype=np.int64)
+    return starts, np.r_[starts[1:], y.size].astype(np.int64)
+
+
 def steady_state_mask(labels: ArrayLike, margin: int) -> NDArray[np.bool_]:
     """True on the labelled ticks whose label holds from ``margin`` ticks before to ``margin`` after.
 
@@ -191,9 +198,7 @@ def steady_state_mask(labels: ArrayLike, margin: int) -> NDArray[np.bool_]:
         raise ValueError(f"margin must be >= 0 ticks; got {margin}")
     y = np.asarray(labels, dtype=np.int64).ravel()
     steady = np.zeros(y.size, dtype=bool)
-    starts = np.flatnonzero(np.r_[True, y[1:] != y[:-1]])
-    ends = np.r_[starts[1:], y.size]
-    for s, e in zip(starts, ends, strict=True):
+    for s, e in zip(*segments(y), strict=True):
         if y[s] == UNLABELED:
             continue
         lo = s if s == 0 else s + margin

@@ -60,8 +60,7 @@ def split_mask(labels: IntArray, fraction: float = 2 / 3) -> NDArray[np.bool_]:
     """
     y = np.asarray(labels)
     learn = np.zeros(y.size, dtype=bool)
-    starts = np.flatnonzero(np.r_[True, y[1:] != y[:-1]])
-    ends = np.r_[starts[1:], y.size]
+    starts, ends = metrics.segments(y)
     for c in np.unique(y[y >= 0]):
         segs = [(s, e) for s, e in zip(starts, ends, strict=True) if y[s] == c]
         if len(segs) == 1:
