@@ -137,9 +137,8 @@ def flushed_denormals() -> Iterator[bool]:
     """Flush subnormal floats to zero (x86 FTZ/DAZ, ``torch.set_flush_denormal``) in the calling thread.
 
     A float32 below 1.18e-38 costs x86 a microcode assist on every operation that makes or reads it.
-    GVF traces decay by γλ a tick and Adam's moments by β an update wherever a feature or a weight goes
-    unused, so without this the TOTD weight update ran about half its time on such values
-    (docs/method.md §8). Results differ only where a value would have been below 1.18e-38. Yields False
+    Adam's moments decay by β an update wherever a weight goes unused; before the GVF traces were cut at
+    machine epsilon, the TOTD weight update ran about half its time on such values (docs/method.md §8). Results differ only where a value would have been below 1.18e-38. Yields False
     where the CPU has no such mode. The previous mode is restored on exit; usable as a decorator.
     """
     import torch

@@ -16,10 +16,17 @@ binary features ``|x|² = n_active``, so ``alpha < 1`` keeps TOTD stable). Predi
 of the current state after its update, reported ``× (1 − γ)`` so they are in the cumulant's own units.
 One GVF per (group, signal), cumulant = the normalised signal, ordered group-major.
 
-Weights and traces are float64 by default (the exact reference, tested against the online λ-return);
-the daemon's config chooses float32 (``gvf.dtype``): the rank-1 update streams the whole weight matrix
-each step, so half the bytes is about half the time, and float32's 1e-7 relative precision is far below
-the sensors' noise. The small per-GVF vectors (V, δ, V_old) stay float64.
+The trace decays by γλ a step where a feature is inactive, so only the features active in the last few
+steps carry one. An entry that decays below the dtype's machine epsilon is set to zero (docs/method.md
+§3): its term in W is below one rounding of W. The first rank-1 update then touches only the rows of W
+whose trace is nonzero (about a fifth of them with the default coder), not the whole matrix.
+
+W is stored transposed, ``rows`` (features × GVFs, C order): each feature's weights are one contiguous
+row, so gathering the active features' rows and scattering them back is cheap. ``w`` is its
+(GVFs × features) view. Weights and traces are float64 by default (the exact reference, tested against
+the online λ-return); the daemon's config chooses float32 (``gvf.dtype``): half the bytes is about half
+the time, and float32's 1e-7 relative precision is far below the sensors' noise. The small per-GVF
+vectors (V, δ, V_old) stay float64.
 """
 
 from __future__ import annotations
@@ -38,11 +45,17 @@ class _Group:
     gamma: float
     lam: float
     alpha: float  # effective step: alpha / n_active
-    w: NDArray[np.floating]  # (n_gvfs, n_features), C order: each GVF's weights contiguous
+    rows: NDArray[np.floating]  # Wᵀ, (n_features, n_gvfs), C order: each feature's weights contiguous
+    records: NDArray[np.void]  # the same memory, one record per row: a row scatter is one 1-D copy
     e: NDArray[np.floating]  # (n_features,)
     v: NDArray[np.float64]  # wᵀx of the current x, after the last update
     v_old: NDArray[np.float64]
     v_next: NDArray[np.float64]  # V' = wᵀx' of the pending transition (before its update)
+
+    @property
+    def w(self) -> NDArray[np.floating]:
+        """W, (n_gvfs, n_features): a view of ``rows`` (writing to it writes the weights)."""
+        return self.rows.T
 
 
 class GVFBank:
@@ -59,12 +72,16 @@ class GVFBank:
         self.n_features, self.n_active, self.n_cumulants = n_features, n_active, n_cumulants
         self.dtype = np.dtype(dtype)
         self._ger = blas.get_blas_funcs("ger", dtype=self.dtype)  # dger / sger
+        self._tol = float(np.finfo(self.dtype).eps)  # trace entries below it are dropped
+        self._abs = np.zeros(n_features, dtype=self.dtype)  # scratch: |e|
+        self._live = np.zeros(n_features, dtype=bool)  # scratch: e ≠ 0
         self.groups = [
             _Group(
                 gamma=g.gamma,
                 lam=g.lambda_,
                 alpha=g.alpha / n_active,
-                w=np.zeros((n_cumulants, n_features), dtype=self.dtype),
+                rows=(rows := np.zeros((n_features, n_cumulants), dtype=self.dtype)),
+                records=rows.view(np.dtype((np.void, rows.strides[0]))).ravel(),
                 e=np.zeros(n_features, dtype=self.dtype),
                 v=np.zeros(n_cumulants),
                 v_old=np.zeros(n_cumulants),
@@ -96,7 +113,7 @@ class GVFBank:
         """
         self.learn()
         for i, g in enumerate(self.groups):
-            g.v_next = self._value(g.w, active)  # V' = wᵀx'
+            g.v_next = self._value(g.rows, active)  # V' = wᵀx'
             self._pred[i * self.n_cumulants : (i + 1) * self.n_cumulants] = g.v_next
         if self.x is None:  # first state: x ← x', e and V_old stay 0 (Algorithm 2, "Initialize")
             for g in self.groups:
@@ -108,7 +125,7 @@ class GVFBank:
 
     def values(self, active: NDArray[np.int64]) -> NDArray[np.float64]:
         """What :meth:`predict` would return for x' = ``active`` now, with nothing changed or left pending."""
-        return np.concatenate([self._value(g.w, active) for g in self.groups]) * self.scale
+        return np.concatenate([self._value(g.rows, active) for g in self.groups]) * self.scale
 
     def learn(self) -> None:
         """The rest of the pending TOTD step (δ, e, W, V_old) for every GVF; nothing if none is pending."""
@@ -148,18 +165,28 @@ class GVFBank:
         delta = z + g.gamma * v_next - v  # δ = Z + γV' − V
         ex = float(g.e[x].sum())  # eᵀx
         g.e *= gl  # e ← γλe
+        np.greater_equal(np.abs(g.e, out=self._abs), self._tol, out=self._live)
+        g.e *= self._live  #   (entries below machine epsilon dropped)
         g.e[x] += 1.0 - a * gl * ex  #     + x − αγλ(eᵀx)x
+        self._live[x] = True
+        live = np.flatnonzero(self._live)  # the rows where e ≠ 0
         dv = v - g.v_old
         u = (delta + dv).astype(self.dtype)
-        # W += α(δ + V − V_old) ⊗ e. BLAS ger on Wᵀ (Fortran order, the same memory) updates it in place
-        # and returns it; taking the return value keeps W right even if scipy ever had to copy.
-        g.w = self._ger(a, g.e, u, a=g.w.T, overwrite_a=True).T
-        sub = np.take(g.w, x, axis=1)
-        sub -= (a * dv).astype(self.dtype)[:, None]
-        g.w[:, x] = sub  # W −= α(V − V_old) ⊗ x
+        # W += α(δ + V − V_old) ⊗ e on those rows: BLAS ger on the gathered rows' transpose (Fortran
+        # order, the same memory), in place; its return value is taken in case scipy copied.
+        block = np.take(g.rows, live, axis=0)
+        self._scatter(g, live, self._ger(a, u, g.e[live], a=block.T, overwrite_a=True).T)
+        sub = np.take(g.rows, x, axis=0)
+        sub -= (a * dv).astype(self.dtype)
+        self._scatter(g, x, sub)  # W −= α(V − V_old) ⊗ x
         g.v_old = v_next  # V_old ← V'
-        g.v = self._value(g.w, x_next)  # wᵀx' after the update: the prediction, and next step's V
+        g.v = self._value(g.rows, x_next)  # wᵀx' after the update: the prediction, and next step's V
 
-    def _value(self, w: NDArray[np.floating], active: NDArray[np.int64]) -> NDArray[np.float64]:
+    @staticmethod
+    def _scatter(g: _Group, index: NDArray[np.int64], rows: NDArray[np.floating]) -> None:
+        """``g.rows[index] = rows`` for C-ordered ``rows``, as one copy of whole records."""
+        g.records[index] = np.ascontiguousarray(rows).view(g.records.dtype).ravel()
+
+    def _value(self, rows: NDArray[np.floating], active: NDArray[np.int64]) -> NDArray[np.float64]:
         """wᵀx for binary x given by its active indices, every GVF of a group (float64 out)."""
-        return np.asarray(np.take(w, active, axis=1) @ self._ones, dtype=np.float64)
+        return np.asarray(self._ones @ np.take(rows, active, axis=0), dtype=np.float64)

@@ -147,23 +147,18 @@ def test_flushed_denormals_zeroes_subnormal_results_and_restores_the_mode() -> N
     assert not denormals_flushed() and np.multiply(tiny, np.float32(0.25)) > 0
 
 
-def test_gvf_traces_hold_no_subnormals_when_flushed() -> None:
-    """The TOTD trace decays by γλ a step where a feature is inactive: without the flush it goes subnormal."""
+def test_gvf_traces_hold_no_subnormals_even_unflushed() -> None:
+    """The TOTD trace decays by γλ a step where a feature is inactive; the bank drops an entry once it
+    falls below machine epsilon (docs/method.md §3), long before it could go subnormal."""
     group = GVFGroup(gamma=0.5, lambda_=0.5, alpha=0.1)  # γλ = 0.25: 0.25**64 < 1.18e-38
-
-    def subnormal_traces() -> int:
-        bank = GVFBank(400, 4, 2, (group,), np.float32)
-        z = np.array([0.3, 0.7])
-        for k in range(120):
-            bank.update(np.arange(4) + 4 * (k % 100), z)  # each feature active once, then decaying
-        e = bank.groups[0].e
-        return int(((e != 0) & (np.abs(e) < np.finfo(np.float32).tiny)).sum())
-
-    assert subnormal_traces() > 0
-    with flushed_denormals() as on:
-        if not on:
-            pytest.skip("this CPU has no flush-to-zero mode")
-        assert subnormal_traces() == 0
+    bank = GVFBank(400, 4, 2, (group,), np.float32)
+    z = np.array([0.3, 0.7])
+    for k in range(120):
+        bank.update(np.arange(4) + 4 * (k % 100), z)  # each feature active once, then decaying
+    e = bank.groups[0].e
+    assert not denormals_flushed()
+    assert int(((e != 0) & (np.abs(e) < np.finfo(np.float32).tiny)).sum()) == 0
+    assert 0 < np.count_nonzero(e) < 120  # the recent features still carry a trace, the old ones none
 
 
 def test_malloc_arenas_are_capped_on_glibc() -> None:

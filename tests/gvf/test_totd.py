@@ -96,16 +96,53 @@ def test_vectorized_bank_equals_per_gvf_algorithm_2_step_by_step() -> None:
 
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
-def test_the_rank1_update_stays_in_the_weight_matrix_itself(dtype: type[np.floating]) -> None:
-    """BLAS ger updates Wᵀ in place (no copy of the whole matrix per step) and W stays C-ordered, as
-    the rest of the step (column gathers and scatters) assumes; the values are checked above."""
+def test_the_step_updates_the_weight_rows_in_place(dtype: type[np.floating]) -> None:
+    """The gathers and scatters write into ``rows`` itself (C-ordered), its record view and ``w`` stay
+    views of that memory, so a restore writing through ``w`` reaches the weights the step uses."""
     bank = GVFBank(200, 10, 3, (GVFGroup(0.94, 0.5, 0.1),), dtype)
-    w = bank.groups[0].w
+    g = bank.groups[0]
+    rows = g.rows
     rng = np.random.default_rng(1)
     for _ in range(5):
         bank.update(np.sort(rng.choice(200, 10, replace=False)), rng.random(3))
-    assert bank.groups[0].w.ctypes.data == w.ctypes.data and bank.groups[0].w.flags.c_contiguous
-    assert np.abs(w).max() > 0  # the original buffer holds the learned weights
+    assert g.rows is rows and rows.flags.c_contiguous and np.abs(rows).max() > 0
+    assert np.shares_memory(g.records, rows) and np.shares_memory(g.w, rows) and g.w.shape == (3, 200)
+    g.w[...] = 0.5
+    assert (bank.values(np.arange(10)) == 0.5 * 10 * (1 - 0.94)).all()
+
+
+@pytest.mark.parametrize(("dtype", "rtol"), [(np.float64, 1e-12), (np.float32, 1e-5)])
+def test_traces_below_machine_epsilon_are_dropped_without_changing_the_weights(
+    dtype: type[np.floating], rtol: float
+) -> None:
+    """Features active in a block that moves on, so each one goes quiet for hundreds of steps: the
+    bank's trace holds no entry in (0, ε) where plain Algorithm 2's decays on, and the weights and
+    predictions still match the reference to the dtype's precision."""
+    F, n_active, T = 120, 6, 400
+    group = GVFGroup(0.94, 0.5, 0.1)
+    bank = GVFBank(F, n_active, 1, (group,), dtype)
+    ref = TOTDReference(F, group.gamma, group.lambda_, group.alpha / n_active)
+    rng = np.random.default_rng(7)
+    eps = np.finfo(dtype).eps
+    dropped = 0
+    for t in range(T):
+        start = (t // 5) * 3 % (F - n_active)  # the block moves 3 features every 5 steps
+        a = np.arange(start, start + n_active)
+        x = np.zeros(F)
+        x[a] = 1.0
+        z = rng.random(1)
+        pred = bank.update(a, z)
+        if t == 0:
+            ref.start(x)
+        else:
+            ref.step(x, z[0])
+        e = bank.groups[0].e
+        assert not ((e != 0) & (np.abs(e) < eps)).any()
+        dropped += int(((e == 0) & (ref.e != 0)).sum())
+        np.testing.assert_allclose(bank.groups[0].w[0], ref.w, rtol=rtol, atol=rtol * 1e-2)
+        assert pred[0] == pytest.approx((1 - group.gamma) * ref.value(x), rel=rtol, abs=rtol * 1e-3)
+    assert dropped > 1000  # the reference kept many entries the bank dropped
+    assert np.abs(ref.w).max() > 1e-2
 
 
 def test_prediction_converges_to_the_true_discounted_return_of_a_known_signal() -> None:
