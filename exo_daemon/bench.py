@@ -102,12 +102,18 @@ def run_bench(
     stages: dict[str, list[float]] = {}
     stages["skc"] = _time(lambda i: pipe.coder.active(states[i]), n)
     stages["gvf_update"] = _time(lambda i: pipe.gvfs.update(actives[i], states[i]), n)
-    stages["policy_int8"] = _time(lambda i: unit.int8.logits(sigs[i], preds[i]), n)
+    members = [pipe.policies[k] for k in pipe.members[pipe.deployed]]  # one, or an ensemble's (§4)
+    stages["policy_int8"] = _time(lambda i: [u.int8.logits(sigs[i], preds[i]) for u in members], n)
     s32 = torch.from_numpy(sigs.astype(np.float32))
     p32 = torch.from_numpy(preds.astype(np.float32))
     with torch.inference_mode():
-        stages["policy_fp32"] = _time(lambda i: unit.net(s32[i : i + 1], p32[i : i + 1]), n)
-    stages["learn_step"] = _time(lambda i: unit.learner.observe(sigs[i], preds[i], labels[i]), n)
+        stages["policy_fp32"] = _time(lambda i: [u.net(s32[i : i + 1], p32[i : i + 1]) for u in members], n)
+
+    def learn_tick(i: int) -> None:  # one labelled tick of the deployed net: every member stores, one steps
+        for m, u in enumerate(members):
+            u.learner.observe(sigs[i], preds[i], labels[i], step=m == i % len(members))
+
+    stages["learn_step"] = _time(learn_tick, n)
     stages["tick"] = _time(lambda i: pipe.step(stream[i]), n)
     stages["tick_with_learn"] = _time(lambda i: pipe.step(stream[i], labels[warmup + i]), n)
     t0 = time.perf_counter()
@@ -213,14 +219,14 @@ def run_realtime(
     if probe is not None:
         probe.wait_ready()
         time.sleep(0.5)
-    unit = rig.daemon.pipeline.policies[rig.daemon.pipeline.deployed]
-    swaps = {"n": 0, "missed": 0, "version": unit.version, "misses": 0}
+    pipe = rig.daemon.pipeline
+    swaps = {"n": 0, "missed": 0, "version": pipe.model_version(), "misses": 0}
 
     def on_tick(k: int, t: float, d: Any) -> None:
         misses = rig.daemon.loop.stats.misses
-        if unit.version != swaps["version"]:  # a swap happened at the end of this tick's learning
+        if pipe.model_version() != swaps["version"]:  # a swap happened at the end of this tick's learning
             swaps["n"] += 1
-            swaps["version"] = unit.version
+            swaps["version"] = pipe.model_version()
             swaps["pending"] = 1
         elif swaps.pop("pending", 0) and misses > swaps["misses"]:
             swaps["missed"] += 1
@@ -244,7 +250,7 @@ def run_realtime(
         "misses": int(timing["misses"]),
         "work_p99_ms": timing.get("work_p99_ms"),
         "work_max_ms": timing.get("work_max_ms"),
-        "learner_updates": unit.learner.updates,
+        "learner_updates": pipe.learner_updates(),
         "int8_swaps": swaps["n"],
         "misses_after_swap": swaps["missed"],
     }

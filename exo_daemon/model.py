@@ -55,10 +55,12 @@ def shaping_digest(config: Config) -> str:
     """Digest of what fixes the learned arrays' meaning: montage, terrains, SKC, GVFs, the nets' shape."""
     # which net is deployed, and where a model comes from, do not change what the arrays mean
     policy = dataclasses.replace(config.policy, net="latent_gvf", init="", init_allow_simulated=False)
+    # an ensemble's size is checked on its own (apply_model), with a message that names it
+    policy_map = {k: v for k, v in to_mapping(policy).items() if k != "members"}
     # how a model goes on learning from its user, not what its arrays are
     learner = {k: v for k, v in to_mapping(config.learner).items() if not k.startswith("fixed_")}
     return digest({"montage": config.montage, "terrains": config.terrains, "skc": config.skc,
-                   "gvf": config.gvf, "policy": policy, "learner": learner})  # fmt: skip
+                   "gvf": config.gvf, "policy": policy_map, "learner": learner})  # fmt: skip
 
 
 def montage_header(config: Config) -> list[dict[str, Any]]:
@@ -89,8 +91,9 @@ def save_model(path: str | Path, pipeline: Any, info: dict[str, Any]) -> Path:
         "terrains": list(config.terrains),
         "shaping_digest": shaping_digest(config),
         "config_digest": digest(config),
-        "nets": list(pipeline.policies),
+        "nets": list(pipeline.nets),
         "deployed": pipeline.deployed,
+        "members": config.policy.members,
         **info,
     }
     out = Path(path)
@@ -158,11 +161,18 @@ def check_compatible(model: Model, config: Config, real_sensors: bool = False) -
 
 
 def apply_model(pipeline: Any, model: Model, real_sensors: bool = False) -> None:
-    """Start ``pipeline`` from ``model`` (every net the pipeline runs must be in it)."""
+    """Start ``pipeline`` from ``model`` (every net the pipeline runs must be in it, the deployed one
+    with as many ensemble members as ``policy.members``)."""
     check_compatible(model, pipeline.config, real_sensors)
-    missing = [n for n in pipeline.policies if n not in model.header.get("nets", [])]
+    missing = [n for n in pipeline.nets if n not in model.header.get("nets", [])]
     if missing:
         raise ModelError(f"model {model.path}: holds no {missing} net (it has {model.header.get('nets')})")
+    members, ours = model.header.get("members", 1), pipeline.config.policy.members
+    if members != ours or (model.header.get("deployed") != pipeline.deployed and ours > 1):
+        raise ModelError(
+            f"model {model.path}: its deployed net {model.header.get('deployed')!r} is an ensemble of "
+            f"{members}, not this config's {pipeline.deployed!r} of policy.members = {ours}"
+        )
     try:
         pipeline.start_from(model.arrays)
     except ValueError as err:

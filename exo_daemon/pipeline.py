@@ -14,7 +14,8 @@ in replay and in evaluation; identical inputs and seeds give bit-identical resul
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import dataclasses
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,6 +38,14 @@ FloatArray = NDArray[np.float64]
 #: 1000 rows in 4 chunks, a recalibration every 11 builds. 128 halves a step but swaps in older
 #: calibrations (measured there: 97.1 % int8/float agreement against 99.1 % on one participant).
 CALIBRATION_CHUNK = 256
+#: Seed offset between the members of an ensemble (``policy.members``, docs/method.md §4): member m
+#: draws its initial weights, replay and training shuffles from the seeds + m × this.
+MEMBER_SEED_STRIDE = 1000
+
+
+def member_name(net: str, member: int) -> str:
+    """The policy key of an ensemble's member: the net's own name for member 0, ``NET#m`` after."""
+    return net if member == 0 else f"{net}#{member}"
 
 
 def softmax(logits: NDArray[np.floating]) -> NDArray[np.float32]:
@@ -64,13 +73,15 @@ class TickResult:
 
 @dataclass(slots=True)
 class PolicyUnit:
-    """One policy net with its learner and its current int8 build."""
+    """One policy net with its learner and its current int8 build; ``member`` of an ensemble of ``of``."""
 
     net: PolicyNet
     learner: ContinualLearner
     int8: Int8Policy
     version: int = 0  # number of int8 builds since start
     recalibration: CalibrationRun | None = None  # the running (or last finished) one: Pipeline.requantize
+    member: int = 0
+    of: int = 1
 
     @property
     def windowed(self) -> bool:
@@ -92,7 +103,12 @@ class Sensed:
 
 
 class Pipeline:
-    """The learning core. ``nets`` lists the policy nets to run side by side (the deployed one first)."""
+    """The learning core. ``nets`` lists the policy nets to run side by side (the deployed one first).
+
+    The deployed net is an ensemble of ``policy.members`` nets (docs/method.md §4): its probabilities are
+    the mean of its members' and each labelled tick trains one member, in turn. ``policies`` holds every
+    member's unit (:func:`member_name`), ``members`` each net's member keys and ``nets`` the net names.
+    """
 
     def __init__(self, config: Config, nets: tuple[str, ...] | None = None, with_fp32: bool = False) -> None:
         self.config = config
@@ -111,14 +127,24 @@ class Pipeline:
         self.windows = WindowFeatures(n_signals, config.policy.windows)  # every window from one ring
         self.uses_windows = any(n in WINDOWED_KINDS for n in names)
         n_windowed = self.windows.size
+        self.nets = names
         self.policies: dict[str, PolicyUnit] = {}
+        self.members: dict[str, tuple[str, ...]] = {}
         rng = np.random.default_rng(config.learner.seed)
         for name in names:
             n_in = n_windowed if name in WINDOWED_KINDS else n_signals
-            calib = rng.uniform(0.0, 1.0, size=(config.learner.calibration_samples, n_in + self.gvfs.n_gvfs))
-            net = build_net(name, n_in, self.gvfs.n_gvfs, len(config.terrains), config.policy)
-            int8 = Int8Policy.from_float(net, calib[:, :n_in], calib[:, n_in:])
-            self.policies[name] = PolicyUnit(net, ContinualLearner(net, config.learner), int8)
+            k = config.policy.members if name == self.deployed else 1
+            self.members[name] = tuple(member_name(name, m) for m in range(k))
+            for m, key in enumerate(self.members[name]):
+                calib = rng.uniform(
+                    0.0, 1.0, size=(config.learner.calibration_samples, n_in + self.gvfs.n_gvfs)
+                )
+                offset = m * MEMBER_SEED_STRIDE
+                policy = dataclasses.replace(config.policy, seed=config.policy.seed + offset)
+                learner = dataclasses.replace(config.learner, seed=config.learner.seed + offset)
+                net = build_net(name, n_in, self.gvfs.n_gvfs, len(config.terrains), policy)
+                int8 = Int8Policy.from_float(net, calib[:, :n_in], calib[:, n_in:])
+                self.policies[key] = PolicyUnit(net, ContinualLearner(net, learner), int8, member=m, of=k)
         self.tick = 0
         self._last: Sensed | None = None
 
@@ -147,20 +173,23 @@ class Pipeline:
         self.gvfs.values(self.coder.active(last.state))
         if self.uses_windows and not self.windows.empty:
             self.windows.current()
-        for unit in self.policies.values():
+        for unit in self.policies.values():  # every ensemble member
             unit.int8.logits(*last.inputs(unit))
 
     def infer(self, sample_set: SampleSet) -> TickResult:
         """:meth:`sense` (the GVFs' TOTD step left pending), then decide with every int8 policy."""
         sensed = self.sense(sample_set)
         state, predictions = sensed.state, sensed.predictions
-        net_probs = {n: softmax(u.int8.logits(*sensed.inputs(u))) for n, u in self.policies.items()}
+        units = self.policies
+        each = {k: softmax(u.int8.logits(*sensed.inputs(u))) for k, u in units.items()}
+        net_probs = {n: self._mean(each, n) for n in self.nets}
         fp32: dict[str, NDArray[np.float32]] = {}
         if self.with_fp32:
             with torch.inference_mode():
-                for n, u in self.policies.items():
+                for k, u in units.items():
                     s, p = (torch.from_numpy(a.astype(np.float32))[None] for a in sensed.inputs(u))
-                    fp32[n] = softmax(u.net(s, p)[0].numpy())
+                    each[k] = softmax(u.net(s, p)[0].numpy())
+            fp32 = {n: self._mean(each, n) for n in self.nets}
         probs = net_probs[self.deployed]
         terrain = int(np.argmax(probs))
         result = TickResult(
@@ -170,13 +199,44 @@ class Pipeline:
             probs=probs,
             terrain=terrain,
             confidence=float(probs[terrain]),
-            model_version=self.policies[self.deployed].version,
+            model_version=self.model_version(),
             net_probs=net_probs,
             net_probs_fp32=fp32,
             windowed=sensed.windowed,
         )
         self.tick += 1
         return result
+
+    def _mean(self, each: Mapping[str, NDArray[np.float32]], net: str) -> NDArray[np.float32]:
+        """A net's probabilities: its one member's, or the mean of its ensemble members' (§4)."""
+        keys = self.members[net]
+        if len(keys) == 1:
+            return each[keys[0]]
+        return np.asarray(np.mean([each[k] for k in keys], axis=0), dtype=np.float32)
+
+    def batch_probs(
+        self, net: str, inputs: Callable[[PolicyUnit], tuple[FloatArray, FloatArray]], fp32: bool = False
+    ) -> tuple[NDArray[np.float32], NDArray[np.float32] | None]:
+        """``net``'s int8 probabilities ``[N, terrains]`` on a batch of ticks, and its float net's if
+        ``fp32``; ``inputs(unit)`` gives a member's (signals, predictions) rows. No learning."""
+        keys = self.members[net]
+        each = {k: softmax(self.policies[k].int8.logits_batch(*inputs(self.policies[k]))) for k in keys}
+        if not fp32:
+            return self._mean(each, net), None
+        floats: dict[str, NDArray[np.float32]] = {}
+        with torch.inference_mode():
+            for k in keys:
+                s, p = (torch.from_numpy(np.asarray(a, dtype=np.float32)) for a in inputs(self.policies[k]))
+                floats[k] = softmax(self.policies[k].net(s, p).numpy())
+        return self._mean(each, net), self._mean(floats, net)
+
+    def learner_updates(self, net: str | None = None) -> int:
+        """Adam steps of ``net`` (default: the deployed one), summed over its ensemble's members."""
+        return sum(self.policies[k].learner.updates for k in self.members[net or self.deployed])
+
+    def model_version(self, net: str | None = None) -> int:
+        """int8 builds of ``net`` (default: the deployed one) since start, summed over its members."""
+        return sum(self.policies[k].version for k in self.members[net or self.deployed])
 
     def learn_gvfs(self) -> None:
         """The last inferred tick's TOTD step for every GVF (Algorithm 2 after V'); idempotent."""
@@ -189,11 +249,27 @@ class Pipeline:
         if not 0 <= label < len(self.config.terrains):
             raise ValueError(f"label {label!r} is not a terrain index in [0, {len(self.config.terrains)})")
         loss: float | None = None
-        for name, unit in self.policies.items():
-            unit_loss = unit.learner.observe(*self._last.inputs(unit), label)
+        for net in self.nets:
+            net_loss = self.observe(net, self._last.inputs, label)
+            if net == self.deployed:
+                loss = net_loss
+        return loss
+
+    def observe(
+        self, net: str, inputs: Callable[[PolicyUnit], tuple[FloatArray, FloatArray]], label: int
+    ) -> float | None:
+        """One labelled sample for ``net``: every member stores it, and the member whose turn this
+        tick is (the last inferred tick's index modulo the ensemble's size) takes its Adam step and
+        re-quantizes on schedule; returns that step's loss (None before the first step)."""
+        keys = self.members[net]
+        turn = (self.tick - 1) % len(keys)
+        loss: float | None = None
+        for m, key in enumerate(keys):
+            unit = self.policies[key]
+            unit_loss = unit.learner.observe(*inputs(unit), label, step=m == turn)
             if unit_loss is not None and unit.learner.updates % self.config.learner.requantize_every == 0:
-                self.requantize(name)
-            if name == self.deployed:
+                self.requantize(key)
+            if m == turn:
                 loss = unit_loss
         return loss
 

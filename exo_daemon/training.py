@@ -22,10 +22,14 @@ copies whose inertial triplets are rotated by a small random rotation (sensor mo
 insole channels are scaled by a random gain (electrode placement, body weight) and whose goniometers are
 offset (calibration). The copies' windowed features are recomputed; their GVF predictions are the
 original recording's (the GVFs are not re-run on them).
+
+An ensemble's members (``policy.members``, docs/method.md §4) are trained alike, each from its own seed:
+its own initial weights, shuffles, dropout and virtual wearers.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -37,7 +41,7 @@ from numpy.typing import NDArray
 from exo_daemon.config import Config, MontageConfig
 from exo_daemon.config.schema import TrainingConfig
 from exo_daemon.features.window import window_features
-from exo_daemon.pipeline import Pipeline, PolicyUnit
+from exo_daemon.pipeline import MEMBER_SEED_STRIDE, Pipeline, PolicyUnit
 from exo_daemon.policy.nets import PolicyNet, build_net
 
 FloatArray = NDArray[np.float64]
@@ -148,7 +152,8 @@ def fit_net(
     # a floor: an input that hardly varies in training is not blown up (its folded weights stay in the
     # int8 grid of the others); 0.01 is 1 % of the normalized range
     sd = np.maximum(signals.std(axis=0), SD_FLOOR)
-    fresh = build_net(net.kind, net.n_signals, net.n_predictions, n_t, config.policy)
+    policy = dataclasses.replace(config.policy, seed=config.policy.seed + unit.member * MEMBER_SEED_STRIDE)
+    fresh = build_net(net.kind, net.n_signals, net.n_predictions, n_t, policy)  # as the member's own init
     x = torch.from_numpy(((signals - mu) / sd).astype(np.float32))
     p = torch.from_numpy(predictions.astype(np.float32))
     y = torch.from_numpy(labels)
@@ -261,15 +266,23 @@ def train(
     labelled = [r for r in recordings if (r.labels >= 0).any()]
     if not labelled:
         raise ValueError("no labelled ticks to train on")
-    if opts.augment:
-        rng = np.random.default_rng(seed + 0xA06)
-        labelled = labelled + [c for r in labelled for c in augmented(config, r, opts, rng)]
+    wearers: dict[int, list[SensedRecording]] = {}  # per training seed: the recordings and their copies
+
+    def with_copies(s: int) -> list[SensedRecording]:
+        if s not in wearers:
+            rng = np.random.default_rng(s + 0xA06)
+            copies = [c for r in labelled for c in augmented(config, r, opts, rng)] if opts.augment else []
+            wearers[s] = labelled + copies
+        return wearers[s]
+
     for name, unit in pipeline.policies.items():
-        sig = np.concatenate([r.inputs(unit)[0][r.labels >= 0] for r in labelled])
-        pred = np.concatenate([r.predictions[r.labels >= 0] for r in labelled])
-        lab = np.concatenate([r.labels[r.labels >= 0] for r in labelled])
-        steps[name] = fit_net(unit, config, sig, pred, lab, opts, seed + config.policy.seed)
-        fill_replay(unit, sig, pred, lab, seed + config.learner.seed)
+        s = seed + unit.member * MEMBER_SEED_STRIDE  # an ensemble's members: other shuffles and wearers
+        recs = with_copies(s)
+        sig = np.concatenate([r.inputs(unit)[0][r.labels >= 0] for r in recs])
+        pred = np.concatenate([r.predictions[r.labels >= 0] for r in recs])
+        lab = np.concatenate([r.labels[r.labels >= 0] for r in recs])
+        steps[name] = fit_net(unit, config, sig, pred, lab, opts, s + config.policy.seed)
+        fill_replay(unit, sig, pred, lab, s + config.learner.seed)
         unit.learner.updates = steps[name]
         unit.version = 0
         pipeline.requantize(name)  # a full build, calibrated on the replay buffer

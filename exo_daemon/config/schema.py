@@ -98,6 +98,9 @@ class PolicyConfig:
     """The terrain policy net (paper Fig. 1c). ``encoder`` are the decreasing-size encoding layers.
 
     ``windows``: the windows, in ticks, of the windowed kinds' features (docs/method.md §4).
+    ``members``: the deployed net is an ensemble of this many nets of its kind, trained from different
+    seeds; it decides on the mean of their probabilities and each labelled tick trains one of them, in
+    turn (docs/method.md §4). 1 is a single net.
     ``init``: a model file made by ``exo-daemon train`` to start from (``packaged:NAME`` for a shipped
     one); empty starts untrained. A model trained on simulated participants is refused unless
     ``init_allow_simulated`` is set, so it never drives real sensors by default (docs/models.md).
@@ -110,6 +113,7 @@ class PolicyConfig:
     head: tuple[int, ...] = (32,)
     seed: int = field(default=0, metadata={"range": (0, None)})
     windows: tuple[int, ...] = field(default=(3, 10, 33, 66), metadata={"min_len": 1})
+    members: int = field(default=1, metadata={"range": (1, 8)})
     init: str = ""
     init_allow_simulated: bool = False
 

@@ -194,7 +194,7 @@ def warm_up(rig: SimRig, seconds: float, participant: int) -> dict[str, Any]:
     from exo_daemon.evaluation.sources import synthetic_ticks
 
     pipe = rig.daemon.pipeline
-    before = pipe.policies[pipe.deployed].learner.updates  # the model's own count
+    before = pipe.learner_updates()  # the model's own count
     n = round(seconds * rig.config.loop.rate_hz)
     ticks = synthetic_ticks(f"{participant:02d}", rig.config, max_steps=n) if n > 0 else None
     hits = total = 0
@@ -211,12 +211,11 @@ def warm_up(rig: SimRig, seconds: float, participant: int) -> dict[str, Any]:
                     f"{time.monotonic() - t0:4.1f} s; the policy's own votes right so far: {hits / max(total, 1):.0%}",
                     flush=True,
                 )
-    unit = pipe.policies[pipe.deployed]
     return {
         "seconds": seconds,
         "ticks": 0 if ticks is None else ticks.steps,
         "prequential_accuracy": _ratio(hits, total),
-        "learner_updates": unit.learner.updates - before,  # during the warm-up
+        "learner_updates": pipe.learner_updates() - before,  # during the warm-up
         "learner_updates_before": before,
     }
 
@@ -245,7 +244,7 @@ def run_demo(
     scored = {"train": [0, 0], "test": [0, 0], "policy": [0, 0], "policy_test": [0, 0]}
     withheld: dict[str, list[int]] = {"truth": [], "mode": []}
     next_print = [1.0]
-    unit = rig.daemon.pipeline.policies[rig.daemon.pipeline.deployed]
+    pipe = rig.daemon.pipeline
 
     recent: deque[int] = deque(maxlen=round(5 * rig.config.loop.rate_hz))  # the policy's own votes
 
@@ -273,7 +272,7 @@ def run_demo(
             print(
                 f"{elapsed:5.1f}s {phase:5}  truth {terrains[rig.truth]:<13} mode {d.terrain:<13} "
                 f"({d.source:6} {conf:4.2f})  policy right {acc:4.0%} of the last 5 s  "
-                f"updates {unit.learner.updates:5d}  faults {','.join(d.faults) or '-'}",
+                f"updates {pipe.learner_updates():5d}  faults {','.join(d.faults) or '-'}",
                 flush=True,
             )
 
@@ -295,8 +294,8 @@ def run_demo(
         "mode_samples_received": subscriber.received,
         "mode_switches": daemon.counters.mode_switches,
         "faults": dict(daemon.counters.faults_seen),
-        "learner_updates": unit.learner.updates,
-        "model_version": unit.version,
+        "learner_updates": pipe.learner_updates(),
+        "model_version": pipe.model_version(),
         "warmup": warm,
         "timing": timing,
     }

@@ -190,10 +190,9 @@ def _replay_lockstep(config: Config, log_path: str, json_path: str | None) -> in
             hits += int(d.mode == label)
         k += 1
         clock.advance(1.0 / config.loop.rate_hz)
-    unit = daemon.pipeline.policies[daemon.pipeline.deployed]
     summary: dict[str, Any] = {
         "ticks": daemon.counters.ticks,
-        "learner_updates": unit.learner.updates,
+        "learner_updates": daemon.pipeline.learner_updates(),
         "policy_ticks_scored": scored,
         "policy_accuracy": round(hits / scored, 4) if scored else None,
         "mode_switches": daemon.counters.mode_switches,

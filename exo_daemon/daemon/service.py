@@ -289,7 +289,7 @@ class Daemon:
             result = None
         facts = LoopFacts(
             deadline_misses_in_row=self.misses_in_row,
-            learner_updates=self.pipeline.policies[self.pipeline.deployed].learner.updates,
+            learner_updates=self.pipeline.learner_updates(),
             checkpoint_restore_failed=self.restore_failed,
         )
         d = self.decider.decide(t, s, result, facts)
@@ -363,13 +363,12 @@ class Daemon:
 
     def checkpoint_meta(self) -> dict[str, Any]:
         p = self.pipeline
-        unit = p.policies[p.deployed]
         return {
             "config_digest": self._model_digest,
             "montage": self.config.montage.name,
             "ticks": p.tick,
-            "learner_updates": unit.learner.updates,
-            "model_version": unit.version,
+            "learner_updates": p.learner_updates(),
+            "model_version": p.model_version(),
         }
 
     def _maybe_checkpoint(self, t: float) -> None:
@@ -403,14 +402,14 @@ class Daemon:
             "fault_details": list(d.details) if d is not None else [],
             "faults_seen": dict(c.faults_seen),
             "learning": {
-                "updates": unit.learner.updates,
+                "updates": p.learner_updates(),
                 "labels_used": c.labels_used,
                 "labels_zenoh": c.labels_zenoh,
                 "learn_skipped": c.learn_skipped,
                 "last_loss": None if math.isnan(c.last_loss) else c.last_loss,
                 "replay_size": len(unit.learner.buffer),
             },
-            "model_version": unit.version,
+            "model_version": p.model_version(),
             "checkpoint": {
                 "restore": self.restore_status,
                 "restore_failed": self.restore_failed,

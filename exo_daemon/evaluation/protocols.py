@@ -30,7 +30,6 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import torch
 from numpy.typing import NDArray
 
 from exo_daemon.config import Config
@@ -38,7 +37,7 @@ from exo_daemon.config.schema import TrainingConfig
 from exo_daemon.decision.decider import safe_mode_index
 from exo_daemon.features.window import window_features
 from exo_daemon.model import Model, apply_model, start_arrays
-from exo_daemon.pipeline import Pipeline, softmax
+from exo_daemon.pipeline import Pipeline
 from exo_daemon.training import SensedRecording, train
 
 from . import metrics
@@ -186,14 +185,10 @@ def frozen_decisions(
     """Every net's int8 probabilities and float votes on a sensed recording (no learning)."""
     probs: dict[str, NDArray[np.float32]] = {}
     fp32: dict[str, IntArray] = {}
-    for name, unit in pipe.policies.items():
-        sig, pred = rec.inputs(unit)
-        probs[name] = softmax(unit.int8.logits_batch(sig, pred))
-        with torch.inference_mode():
-            logits = unit.net(
-                torch.from_numpy(sig.astype(np.float32)), torch.from_numpy(pred.astype(np.float32))
-            )
-        fp32[name] = logits.numpy().argmax(axis=1).astype(np.int64)
+    for name in pipe.nets:
+        probs[name], floats = pipe.batch_probs(name, rec.inputs, fp32=True)
+        assert floats is not None
+        fp32[name] = floats.argmax(axis=1).astype(np.int64)
     return probs, fp32
 
 
@@ -202,7 +197,7 @@ def prequential_probs(
 ) -> dict[str, NDArray[np.float32]]:
     """Stream test-then-train (labels only where ``learn``); every net's int8 probabilities per tick."""
     n_t = ticks.steps
-    out = {n: np.zeros((n_t, len(pipe.config.terrains)), dtype=np.float32) for n in pipe.policies}
+    out = {n: np.zeros((n_t, len(pipe.config.terrains)), dtype=np.float32) for n in pipe.nets}
     pipe.start_recording()
     for t, (sample_set, label) in enumerate(ticks):
         give = label if (learn is None or learn[t]) else None

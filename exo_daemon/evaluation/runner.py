@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from exo_daemon.config import Config, to_mapping
 from exo_daemon.config.loader import from_mapping
-from exo_daemon.pipeline import Pipeline
+from exo_daemon.pipeline import Pipeline, PolicyUnit
 
 from . import protocols, sources
 from .executor import run_tasks, write_participant
@@ -100,14 +100,14 @@ def stream(
             progress(100)
     if progress is not None:
         progress(n_t % 100)
-    final = {
-        n: np.argmax(
-            pipe.policies[n].int8.logits_batch(win if pipe.policies[n].windowed else arrays[0], arrays[1]),
-            axis=1,
-        ).astype(np.int64)
-        for (pipe, names), arrays, win in zip(pipes, inputs, windowed, strict=True)
-        for n in names
-    }
+    final: dict[str, np.ndarray] = {}
+    for (pipe, names), (sts, preds), win in zip(pipes, inputs, windowed, strict=True):
+
+        def rows(u: PolicyUnit, s: np.ndarray = sts, p: np.ndarray = preds, w: np.ndarray = win) -> tuple:
+            return (w if u.windowed else s), p
+
+        for n in names:
+            final[n] = np.argmax(pipe.batch_probs(n, rows)[0], axis=1).astype(np.int64)
     states, predictions = inputs[0]
     config = main.config
     return StreamRecord(

@@ -137,15 +137,16 @@ class ContinualLearner:
             raise ValueError("signals and predictions must be finite (NaN/inf would poison the weights)")
 
     def observe(
-        self, signals: NDArray[np.floating], predictions: NDArray[np.floating], label: int
+        self, signals: NDArray[np.floating], predictions: NDArray[np.floating], label: int, step: bool = True
     ) -> float | None:
         """Store one labelled sample; once ``batch_recent`` exist, take one Adam step and return its loss.
 
+        ``step=False`` only stores it (an ensemble member whose turn it is not: docs/method.md §4).
         Bad input raises ValueError before anything is stored.
         """
         self._check(signals, predictions, label)
         n_r, n_replay, buf = self.cfg.batch_recent, self.cfg.batch_replay, self.buffer
-        ready = self._recent_count + 1 >= n_r and len(buf) >= n_replay
+        ready = step and self._recent_count + 1 >= n_r and len(buf) >= n_replay
         if ready and n_replay:  # the replayed half first, from the buffer without this sample (CLEAR)
             idx = buf.sample_indices(n_replay)
             np.take(buf.signals, idx, axis=0, out=self._sig[n_r:])

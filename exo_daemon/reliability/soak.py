@@ -204,7 +204,7 @@ def run_soak(minutes: float, seed: int = 0, busy: bool = True) -> dict[str, Any]
         os.sched_setaffinity(0, cpus)
         move_other_threads(set(cpus))
         state.cleanup()
-    unit = rig.daemon.pipeline.policies[rig.daemon.pipeline.deployed]
+    pipe = rig.daemon.pipeline
     injected = [i for i, b in enumerate(rig.began) if not math.isnan(b)]
     by_kind: dict[str, list[int]] = {}
     for i in injected:
@@ -239,8 +239,8 @@ def run_soak(minutes: float, seed: int = 0, busy: bool = True) -> dict[str, Any]
             "by_kind": by_kind,
         },
         "fault_ticks": dict(rig.daemon.counters.faults_seen),
-        "learner_updates": unit.learner.updates,
-        "model_version": unit.version,
+        "learner_updates": pipe.learner_updates(),
+        "model_version": pipe.model_version(),
         "tick_errors": rig.daemon.counters.tick_errors,
         "checkpoints": {"saved": writer.saved if writer else 0, "failed": writer.failed if writer else 0},
         "loop_cpu": loop_cpu,
