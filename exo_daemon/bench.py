@@ -22,10 +22,12 @@ import torch
 from exo_daemon.config import Config, default_config
 from exo_daemon.daemon.rt import flushed_denormals, single_threaded_math
 from exo_daemon.model import PAPER_MODEL, apply_model, load_model
-from exo_daemon.pipeline import Pipeline
+from exo_daemon.pipeline import Pipeline, Sensed
 from exo_daemon.sample_set import SampleSet
 
-STAGES = ("skc", "gvf_update", "policy_int8", "policy_fp32", "learn_step", "tick", "tick_with_learn")
+STAGES = (
+    "skc", "gvf_update", "policy_int8", "decision_int8", "policy_fp32", "learn_step", "tick", "tick_with_learn"
+)  # fmt: skip
 
 
 def synthetic_stream(config: Config, n: int, seed: int = 0) -> tuple[list[SampleSet], list[int]]:
@@ -103,11 +105,13 @@ def run_bench(
     stages["skc"] = _time(lambda i: pipe.coder.active(states[i]), n)
     stages["gvf_update"] = _time(lambda i: pipe.gvfs.update(actives[i], states[i]), n)
     members = [pipe.policies[k] for k in pipe.members[pipe.deployed]]  # one, or an ensemble's (§4)
-    stages["policy_int8"] = _time(lambda i: [u.int8.logits(sigs[i], preds[i]) for u in members], n)
+    stages["policy_int8"] = _time(lambda i: unit.int8.logits(sigs[i], preds[i]), n)  # one net
+    sensed = [Sensed(states[i], preds[i], windowed[i]) for i in range(n)]
+    stages["decision_int8"] = _time(lambda i: pipe.probs(sensed[i]), n)  # every member, and their mean
     s32 = torch.from_numpy(sigs.astype(np.float32))
     p32 = torch.from_numpy(preds.astype(np.float32))
     with torch.inference_mode():
-        stages["policy_fp32"] = _time(lambda i: [u.net(s32[i : i + 1], p32[i : i + 1]) for u in members], n)
+        stages["policy_fp32"] = _time(lambda i: unit.net(s32[i : i + 1], p32[i : i + 1]), n)
 
     def learn_tick(i: int) -> None:  # one labelled tick of the deployed net: every member stores, one steps
         for m, u in enumerate(members):

@@ -180,13 +180,12 @@ class Pipeline:
         """:meth:`sense` (the GVFs' TOTD step left pending), then decide with every int8 policy."""
         sensed = self.sense(sample_set)
         state, predictions = sensed.state, sensed.predictions
-        units = self.policies
-        each = {k: softmax(u.int8.logits(*sensed.inputs(u))) for k, u in units.items()}
-        net_probs = {n: self._mean(each, n) for n in self.nets}
+        net_probs = self.probs(sensed)
         fp32: dict[str, NDArray[np.float32]] = {}
         if self.with_fp32:
+            each: dict[str, NDArray[np.float32]] = {}
             with torch.inference_mode():
-                for k, u in units.items():
+                for k, u in self.policies.items():
                     s, p = (torch.from_numpy(a.astype(np.float32))[None] for a in sensed.inputs(u))
                     each[k] = softmax(u.net(s, p)[0].numpy())
             fp32 = {n: self._mean(each, n) for n in self.nets}
@@ -206,6 +205,11 @@ class Pipeline:
         )
         self.tick += 1
         return result
+
+    def probs(self, sensed: Sensed) -> dict[str, NDArray[np.float32]]:
+        """Every net's int8 probabilities on one tick's sensed inputs (an ensemble's: the mean)."""
+        each = {k: softmax(u.int8.logits(*sensed.inputs(u))) for k, u in self.policies.items()}
+        return {n: self._mean(each, n) for n in self.nets}
 
     def _mean(self, each: Mapping[str, NDArray[np.float32]], net: str) -> NDArray[np.float32]:
         """A net's probabilities: its one member's, or the mean of its ensemble members' (§4)."""
@@ -258,11 +262,12 @@ class Pipeline:
     def observe(
         self, net: str, inputs: Callable[[PolicyUnit], tuple[FloatArray, FloatArray]], label: int
     ) -> float | None:
-        """One labelled sample for ``net``: every member stores it, and the member whose turn this
-        tick is (the last inferred tick's index modulo the ensemble's size) takes its Adam step and
-        re-quantizes on schedule; returns that step's loss (None before the first step)."""
+        """One labelled sample for ``net``: every member stores it, and the member whose turn it is
+        takes its Adam step and re-quantizes on schedule; returns that step's loss (None before the
+        first step). The labelled samples are dealt in turn: the n-th (counted by the first member's
+        replay buffer, which every checkpoint holds) trains member n mod K, however the labels fall."""
         keys = self.members[net]
-        turn = (self.tick - 1) % len(keys)
+        turn = self.policies[keys[0]].learner.buffer.seen % len(keys)
         loss: float | None = None
         for m, key in enumerate(keys):
             unit = self.policies[key]

@@ -50,8 +50,7 @@ def test_without_a_checkpoint_the_daemon_starts_from_the_model(tmp_path: Path) -
         dataclasses.replace(config, policy=dataclasses.replace(config.policy, init=str(path))), tmp_path
     )
     assert d.restore_status == "initial_model"
-    unit = d.pipeline.policies[d.pipeline.deployed]
-    assert unit.learner.updates > 0  # the model's learner state, not a fresh one
+    assert d.pipeline.learner_updates() > 0  # the model's learner state, not a fresh one
 
 
 def test_an_empty_init_starts_untrained_and_says_so(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
@@ -59,7 +58,7 @@ def test_an_empty_init_starts_untrained_and_says_so(tmp_path: Path, caplog: pyte
         d = start(config_from_dict(SMALL), tmp_path)
     assert d.restore_status == "fresh_start"
     assert "policy.init is empty" in caplog.text
-    assert d.pipeline.policies[d.pipeline.deployed].learner.updates == 0
+    assert d.pipeline.learner_updates() == 0
 
 
 def test_a_simulator_model_is_refused_on_a_real_bus(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
@@ -73,6 +72,6 @@ def test_a_simulator_model_is_refused_on_a_real_bus(tmp_path: Path, caplog: pyte
     with caplog.at_level(logging.ERROR):
         d = start(real, tmp_path)
     assert d.restore_status == "fresh_start" and "simulated" in caplog.text
-    assert d.pipeline.policies[d.pipeline.deployed].learner.updates == 0
+    assert d.pipeline.learner_updates() == 0
     allowed = dataclasses.replace(real, policy=dataclasses.replace(real.policy, init_allow_simulated=True))
     assert start(allowed, tmp_path).restore_status == "initial_model"

@@ -60,9 +60,10 @@ def run_all(d: Daemon, clock: VirtualClock, limit: int = 100_000) -> list:
 def test_learns_from_the_users_selections_and_swaps_the_int8_net_between_ticks() -> None:
     d, clock = daemon_on(small_config(), 12.0)
     decisions = run_all(d, clock)
-    unit = d.pipeline.policies[d.pipeline.deployed]
+    members = [d.pipeline.policies[k] for k in d.pipeline.members[d.pipeline.deployed]]
     assert len(decisions) >= 390 and d.counters.labels_used > 300
-    assert unit.learner.updates > 300 and unit.version == unit.learner.updates // 25
+    assert d.pipeline.learner_updates() > 300  # one ensemble member learns on each labelled tick
+    assert all(u.version == u.learner.updates // 25 > 0 for u in members)
     assert d.counters.tick_errors == 0
     # while the model is untrained the user's selection drives the mode; afterwards the policy may
     assert decisions[40].source == "manual" and "MODEL_UNTRAINED" in decisions[40].faults
@@ -95,12 +96,12 @@ def test_checkpoints_restore_learned_state_and_a_corrupted_one_falls_back(tmp_pa
     d.start()
     run_all(d, clock)
     d.close()  # final checkpoint, after the periodic ones
-    updates = d.pipeline.policies[d.pipeline.deployed].learner.updates
+    updates = d.pipeline.learner_updates()
     assert len(store.checkpoints()) == 2 and d.writer is not None and d.writer.saved >= 2
 
     d2, _ = daemon_on(config, 1.0, store=CheckpointStore(tmp_path, keep=2))
     assert d2.restore() == "restored"
-    assert d2.pipeline.policies[d2.pipeline.deployed].learner.updates == updates
+    assert d2.pipeline.learner_updates() == updates
     assert (d2.pipeline.gvfs.groups[0].w == d.pipeline.gvfs.groups[0].w).all()
 
     newest = store.checkpoints()[0]  # newest first
@@ -109,7 +110,7 @@ def test_checkpoints_restore_learned_state_and_a_corrupted_one_falls_back(tmp_pa
     newest.write_bytes(bytes(data))
     d3, _ = daemon_on(config, 1.0, store=CheckpointStore(tmp_path, keep=2))
     assert d3.restore() == "fell_back_to_previous" and not d3.restore_failed
-    assert 0 < d3.pipeline.policies[d3.pipeline.deployed].learner.updates <= updates
+    assert 0 < d3.pipeline.learner_updates() <= updates
 
     for p in store.checkpoints():
         p.write_bytes(b"garbage")
@@ -126,7 +127,7 @@ def test_a_checkpoint_of_another_model_config_is_not_loaded(tmp_path: Path) -> N
     other = small_config(skc={"prototypes": 400, "active": [40, 12, 4], "seed": 9})
     d2, _ = daemon_on(other, 1.0, store=CheckpointStore(tmp_path, keep=2))
     assert d2.restore() == "fresh_start" and d2.restore_failed
-    assert d2.pipeline.policies[d2.pipeline.deployed].learner.updates == 0
+    assert d2.pipeline.learner_updates() == 0
 
 
 class _DrainingIngest(LockstepIngest):

@@ -63,8 +63,8 @@ def notify(tmp_path: Path) -> Iterator[tuple[socket.socket, str]]:
 def _good(config: Config, state: Path, updates: int) -> dict[str, Any]:
     """A real checkpoint written by a daemon after ``updates`` learning steps; returns its meta."""
     d = Daemon(config, _Ingest(config), None, VirtualClock(), store=CheckpointStore(state))
-    rng, k, learner = np.random.default_rng(updates), 0, d.pipeline.policies[d.pipeline.deployed].learner
-    while learner.updates < updates:
+    rng, k = np.random.default_rng(updates), 0
+    while d.pipeline.learner_updates() < updates:
         d.pipeline.step(SampleSet.from_values(k / 33.0, rng.random(len(config.montage.signals))), label=k % 3)
         k += 1
     meta = d.checkpoint_meta()
@@ -138,7 +138,7 @@ def test_a_malformed_newest_checkpoint_is_refused_by_name_and_the_previous_good_
     _bad_file(config, newest, kind, arrays)  # the good arrays: only the meta is wrong
     d = Daemon(config, _Ingest(config), None, VirtualClock(), store=CheckpointStore(state))
     assert d.restore() == "fell_back_to_previous" and not d.restore_failed
-    assert d.pipeline.policies[d.pipeline.deployed].learner.updates == 7
+    assert d.pipeline.learner_updates() == 7
     assert len(d.restore_reasons) == 1
     reason = d.restore_reasons[0]
     assert reason.startswith(f"ckpt-00000002.safetensors: [{code}] ") and detail in reason, reason
@@ -153,7 +153,7 @@ def test_arrays_the_pipeline_refuses_fall_back_to_the_previous_checkpoint(
     d = Daemon(config, _Ingest(config), None, VirtualClock(), store=CheckpointStore(state))
     assert d.restore() == "fell_back_to_previous"
     assert d.restore_reasons[0].startswith("ckpt-00000002.safetensors: [unusable] ValueError: ")
-    assert d.pipeline.policies[d.pipeline.deployed].learner.updates == 3
+    assert d.pipeline.learner_updates() == 3
 
 
 def test_a_daemon_given_only_bad_checkpoints_starts_fresh_sends_ready_and_says_why(
@@ -173,7 +173,7 @@ def test_a_daemon_given_only_bad_checkpoints_starts_fresh_sends_ready_and_says_w
     assert sock.recv(4096).decode().startswith("READY=1\n")
     assert d.restore_status == "fresh_start" and d.restore_failed
     assert len(d.restore_reasons) == len(BAD) + 1
-    assert d.pipeline.policies[d.pipeline.deployed].learner.updates == 0
+    assert d.pipeline.learner_updates() == 0
     assert "no usable checkpoint, starting fresh" in caplog.text and "[wrong_montage]" in caplog.text
     decision = d.tick(0, 0.0)
     assert "CHECKPOINT_RESTORE_FAILED" in decision.faults

@@ -63,11 +63,16 @@ def test_each_labelled_tick_trains_one_member_in_turn_and_every_member_stores_it
     for s, y in zip(sets, labels, strict=True):
         pipe.step(s, y)
     units = [pipe.policies[k] for k in pipe.members[pipe.deployed]]
-    # tick t steps member t mod 3, once its window and the replay's half can be filled (learner docs)
+    # the t-th labelled tick steps member t mod 3, once its window and the replay's half can be filled
     ready = [t for t in range(n) if t + 1 >= c.learner.batch_recent and t >= c.learner.batch_replay]
     assert [u.learner.updates for u in units] == [sum(t % 3 == m for t in ready) for m in range(3)]
     assert pipe.learner_updates() == len(ready) and pipe.model_version() == sum(u.version for u in units)
     assert {len(u.learner.buffer) for u in units} == {n}  # every member stored every labelled tick
+    sparse = Pipeline(c)  # labels on two ticks of three: still dealt to every member in turn
+    for t, (s, y) in enumerate(zip(sets, labels, strict=True)):
+        sparse.step(s, y if t % 3 else None)
+    counts = [sparse.policies[k].learner.updates for k in sparse.members[sparse.deployed]]
+    assert min(counts) > 10 and max(counts) - min(counts) <= 1
 
 
 def test_an_ensemble_trains_each_member_on_its_own_wearers_and_decides_unseen_ticks() -> None:

@@ -228,7 +228,7 @@ def test_all_checkpoints_corrupted_is_restore_failed_until_retrained(
 
     def on_tick(k: int, t: float, d: Decision) -> None:
         decisions.append(d)
-        updates.append(daemon.pipeline.policies[daemon.pipeline.deployed].learner.updates)
+        updates.append(daemon.pipeline.learner_updates())
 
     n = 200
     daemon.run(n_ticks=n, on_tick=on_tick)

@@ -102,13 +102,12 @@ def run(state: Path, run_id: int) -> None:
     clock = RealClock(config.loop.spin_s)
     daemon = Daemon(config, CanIngest(config), None, clock, store=store)
     daemon.start()
-    unit = daemon.pipeline.policies[daemon.pipeline.deployed]
     restored = {
         "run": run_id,
         "pid": os.getpid(),
         "status": daemon.restore_status,
         "reasons": daemon.restore_reasons,
-        "updates": unit.learner.updates,
+        "updates": daemon.pipeline.learner_updates(),
         "ticks": daemon.pipeline.tick,
     }
     _write_atomic(state.parent / f"restore-{run_id}.json", json.dumps(restored))
@@ -117,7 +116,9 @@ def run(state: Path, run_id: int) -> None:
 
     def report(k: int, t: float, d: object) -> None:
         saved = daemon.writer.saved if daemon.writer is not None else 0
-        os.pwrite(fd, f"{unit.learner.updates:10d} {daemon.pipeline.tick:10d} {saved:6d}\n".encode(), 0)
+        os.pwrite(
+            fd, f"{daemon.pipeline.learner_updates():10d} {daemon.pipeline.tick:10d} {saved:6d}\n".encode(), 0
+        )
         if t >= t_end:
             stop.set()
 

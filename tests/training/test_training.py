@@ -59,7 +59,7 @@ def test_trained_net_decides_a_recording_it_never_saw() -> None:
     test = _recording(rng, pipe, 1000, 0.02)
     votes = unit.int8.logits_batch(test.windowed, test.predictions).argmax(axis=1)
     assert (votes == test.labels).mean() > 0.9
-    assert pipe.policies[pipe.deployed].version >= 1  # the int8 net was built from the trained one
+    assert pipe.model_version() >= 1  # the int8 net was built from the trained one
 
 
 def test_replay_is_filled_class_balanced() -> None:
