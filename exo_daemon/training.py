@@ -266,24 +266,36 @@ def train(
     labelled = [r for r in recordings if (r.labels >= 0).any()]
     if not labelled:
         raise ValueError("no labelled ticks to train on")
-    wearers: dict[int, list[SensedRecording]] = {}  # per training seed: the recordings and their copies
-
-    def with_copies(s: int) -> list[SensedRecording]:
-        if s not in wearers:
-            rng = np.random.default_rng(s + 0xA06)
-            copies = [c for r in labelled for c in augmented(config, r, opts, rng)] if opts.augment else []
-            wearers[s] = labelled + copies
-        return wearers[s]
-
+    # An ensemble's members train from their own seeds: other shuffles and virtual wearers. The nets of
+    # one seed share its copies, made once and dropped before the next seed's (they are large).
+    by_seed: dict[int, list[str]] = {}
     for name, unit in pipeline.policies.items():
-        s = seed + unit.member * MEMBER_SEED_STRIDE  # an ensemble's members: other shuffles and wearers
-        recs = with_copies(s)
-        sig = np.concatenate([r.inputs(unit)[0][r.labels >= 0] for r in recs])
-        pred = np.concatenate([r.predictions[r.labels >= 0] for r in recs])
-        lab = np.concatenate([r.labels[r.labels >= 0] for r in recs])
-        steps[name] = fit_net(unit, config, sig, pred, lab, opts, s + config.policy.seed)
-        fill_replay(unit, sig, pred, lab, s + config.learner.seed)
-        unit.learner.updates = steps[name]
-        unit.version = 0
-        pipeline.requantize(name)  # a full build, calibrated on the replay buffer
+        by_seed.setdefault(seed + unit.member * MEMBER_SEED_STRIDE, []).append(name)
+    for s, names in by_seed.items():
+        rng = np.random.default_rng(s + 0xA06)
+        copies = [c for r in labelled for c in augmented(config, r, opts, rng)] if opts.augment else []
+        for name in names:
+            steps[name] = _fit_unit(config, [*labelled, *copies], pipeline, name, opts, s)
+        del copies
     return steps
+
+
+def _fit_unit(
+    config: Config,
+    recs: list[SensedRecording],
+    pipeline: Pipeline,
+    name: str,
+    opts: TrainingConfig,
+    seed: int,
+) -> int:
+    """Fit one policy unit on the labelled ticks of ``recs``, fill its replay, mark it trained (its
+    update counter: the optimizer's step count, returned) and build its int8 net."""
+    unit = pipeline.policies[name]
+    sig = np.concatenate([r.inputs(unit)[0][r.labels >= 0] for r in recs])
+    pred = np.concatenate([r.predictions[r.labels >= 0] for r in recs])
+    lab = np.concatenate([r.labels[r.labels >= 0] for r in recs])
+    unit.learner.updates = fit_net(unit, config, sig, pred, lab, opts, seed + config.policy.seed)
+    fill_replay(unit, sig, pred, lab, seed + config.learner.seed)
+    unit.version = 0
+    pipeline.requantize(name)  # a full build, calibrated on the replay buffer
+    return unit.learner.updates

@@ -36,7 +36,7 @@ def test_identical_inputs_and_seed_give_bit_identical_outputs() -> None:
 
 
 def test_step_returns_a_complete_record_and_requantizes_as_it_learns() -> None:
-    config = config_from_dict(SMALL)
+    config = config_from_dict({**SMALL, "policy": {"net": "latent_gvf", "members": 1}})  # one net
     sets, labels = synthetic_stream(config, 400, seed=1)
     pipe = Pipeline(config)
     versions = []
@@ -101,4 +101,4 @@ def test_warm_changes_nothing() -> None:
     sa, sb = warmed.state_arrays(), plain.state_arrays()
     assert sa.keys() == sb.keys()
     assert all(np.asarray(sa[k]).tobytes() == np.asarray(sb[k]).tobytes() for k in sa)
-    assert warmed.policies["windowed_latent_gvf"].learner.updates > 50
+    assert warmed.learner_updates() > 50

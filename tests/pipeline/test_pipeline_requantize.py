@@ -22,7 +22,8 @@ from firmware_sim.gait import simulate, values_by_name
 from firmware_sim.participant import participant
 from firmware_sim.scenario import load_scenario
 
-SMALL = {"skc": {"prototypes": 600, "active": [60, 20, 5]}}  # the deployed windowed net, default learner
+# the deployed windowed net as one net (its ensemble: test_pipeline_ensemble.py), default learner
+SMALL = {"skc": {"prototypes": 600, "active": [60, 20, 5]}, "policy": {"members": 1}}
 
 
 class OneShotEvery16(Pipeline):

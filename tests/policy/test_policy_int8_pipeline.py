@@ -26,8 +26,10 @@ from firmware_sim.participant import participant
 from firmware_sim.scenario import load_scenario
 
 N_TICKS, HELD_OUT = 2400, 800  # the last HELD_OUT ticks are evaluated (minus those in the buffer)
-SMALL = {"skc": {"prototypes": 500, "active": [50, 10, 3]}, "policy": {"net": "latent_gvf"}}  # smaller SKC
-PAPER = {"policy": {"net": "latent_gvf"}}  # the default SKC: the paper's K = 5000, 500/100/25 active
+SMALL = {"skc": {"prototypes": 500, "active": [50, 10, 3]}, "policy": {"net": "latent_gvf", "members": 1}}
+PAPER = {
+    "policy": {"net": "latent_gvf", "members": 1}
+}  # the default SKC: the paper's K = 5000, 500/100/25 active
 
 
 def _run(overrides: dict[str, Any]) -> dict[str, Any]:

@@ -19,7 +19,8 @@ def small_config(net: str = "windowed_latent_gvf"):  # type: ignore[no-untyped-d
     return dataclasses.replace(
         c,
         skc=dataclasses.replace(c.skc, prototypes=300, active=(30, 10)),
-        policy=dataclasses.replace(c.policy, net=net, windows=(4,)),  # type: ignore[arg-type]
+        # one net: an ensemble's training is in tests/pipeline/test_pipeline_ensemble.py
+        policy=dataclasses.replace(c.policy, net=net, windows=(4,), members=1),  # type: ignore[arg-type]
     )
 
 
