@@ -63,7 +63,7 @@ def run_train(args: argparse.Namespace) -> int:
     from exo_daemon.evaluation.runner import with_seed
     from exo_daemon.model import save_model
     from exo_daemon.pipeline import Pipeline
-    from exo_daemon.policy.nets import NET_KINDS
+    from exo_daemon.policy.nets import NET_KINDS, deployed_net
     from exo_daemon.training import train
 
     try:
@@ -77,7 +77,9 @@ def run_train(args: argparse.Namespace) -> int:
         bad = [n for n in nets if n not in NET_KINDS]
         if bad:
             raise sources.SourceError(f"--nets: unknown {bad}; allowed: {', '.join(NET_KINDS)}")
-        config = dataclasses.replace(config, policy=dataclasses.replace(config.policy, net=nets[0]))  # type: ignore[arg-type]
+        deployed = deployed_net(nets, config.policy.net)
+        nets = [deployed, *(n for n in nets if n != deployed)]
+        config = dataclasses.replace(config, policy=dataclasses.replace(config.policy, net=deployed))  # type: ignore[arg-type]
         pids = eval_cli._participants(args, data)
     except (sources.SourceError, ConfigError) as err:
         print(f"exo-daemon train: {err}", file=sys.stderr)

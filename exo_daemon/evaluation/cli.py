@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 
 from exo_daemon.config import Config, ConfigError, digest, load_config, packaged_config
 from exo_daemon.model import ModelError
+from exo_daemon.policy.nets import deployed_net
 
 from . import sources, variant
 from .protocols import PROTOCOLS
@@ -451,7 +452,7 @@ def _run_heldout(
     if args.protocol == "lopo" and len(pids) < 2:
         print("exo-daemon eval: lopo needs at least two participants", file=sys.stderr)
         return 2
-    deployed = "windowed_latent_gvf" if "windowed_latent_gvf" in nets else nets[0]
+    deployed = deployed_net(nets, config.policy.net)
     config = dataclasses.replace(config, policy=dataclasses.replace(config.policy, net=deployed))  # type: ignore[arg-type]
     out = Path(args.out)
     tasks = make_heldout_tasks(

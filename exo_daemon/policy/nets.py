@@ -28,6 +28,7 @@ Initialisation is PyTorch's default Linear init drawn inside ``torch.random.fork
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn
@@ -117,6 +118,14 @@ class PolicyNet(nn.Module):
         for w, b in self._head_wb:
             x = functional.dropout(torch.relu(functional.linear(x, w, b)), dropout, dropout > 0)
         return functional.linear(x, self.out.weight, self.out.bias)
+
+
+def deployed_net(nets: Sequence[str], configured: str) -> str:
+    """Which of ``nets`` a run deploys (``train``, ``eval``): the config's ``policy.net`` if it is one of
+    them, else ``windowed_latent_gvf`` if it is, else the first."""
+    if configured in nets:
+        return configured
+    return "windowed_latent_gvf" if "windowed_latent_gvf" in nets else nets[0]
 
 
 def build_net(kind: str, n_signals: int, n_predictions: int, n_terrains: int, cfg: PolicyConfig) -> PolicyNet:

@@ -138,7 +138,7 @@ def test_restore_and_training_builds_calibrate_at_once() -> None:
 
 
 def _agreement(pipe_type: type[Pipeline], n_ticks: int) -> tuple[np.ndarray, list[np.ndarray]]:
-    config = config_from_dict({})  # the default: the deployed windowed net, the paper's SKC
+    config = config_from_dict({"policy": {"members": 1}})  # the deployed windowed net, one; the paper's SKC
     pipe = pipe_type(config, with_fp32=True)
     ticks = list(simulate(load_scenario("paper"), participant(1), config.terrains))[:n_ticks]
     agree, fp32 = [], []
