@@ -106,7 +106,8 @@ class Pipeline:
     """The learning core. ``nets`` lists the policy nets to run side by side (the deployed one first).
 
     The deployed net is an ensemble of ``policy.members`` nets (docs/method.md §4): its probabilities are
-    the mean of its members' and each labelled tick trains one member, in turn. ``policies`` holds every
+    the mean of its members'; a labelled tick trains every member, or one in turn from a model
+    (:meth:`observe`). ``policies`` holds every
     member's unit (:func:`member_name`), ``members`` each net's member keys and ``nets`` the net names.
     """
 
@@ -262,19 +263,25 @@ class Pipeline:
     def observe(
         self, net: str, inputs: Callable[[PolicyUnit], tuple[FloatArray, FloatArray]], label: int
     ) -> float | None:
-        """One labelled sample for ``net``: every member stores it, and the member whose turn it is
-        takes its Adam step and re-quantizes on schedule; returns that step's loss (None before the
-        first step). The labelled samples are dealt in turn: the n-th (counted by the first member's
-        replay buffer, which every checkpoint holds) trains member n mod K, however the labels fall."""
+        """One labelled sample for ``net``: every member stores it, and learns from it as follows; returns
+        the loss of the first member that stepped (None before any step).
+
+        - A net that learns every layer (an untrained start) steps every member, as one net would.
+        - Started from a model, whose first layers stay fixed (docs/method.md §5), the samples are dealt
+          in turn: the n-th (counted by the first member's replay buffer, which every checkpoint holds)
+          steps member n mod K only, however the labels fall, so personalizing costs one net's CPU.
+
+        A member that stepped re-quantizes on its own schedule (``learner.requantize_every``)."""
         keys = self.members[net]
-        turn = self.policies[keys[0]].learner.buffer.seen % len(keys)
+        first = self.policies[keys[0]].learner
+        turn = None if first.fixed_layers == 0 else first.buffer.seen % len(keys)
         loss: float | None = None
         for m, key in enumerate(keys):
             unit = self.policies[key]
-            unit_loss = unit.learner.observe(*inputs(unit), label, step=m == turn)
+            unit_loss = unit.learner.observe(*inputs(unit), label, step=turn in (None, m))
             if unit_loss is not None and unit.learner.updates % self.config.learner.requantize_every == 0:
                 self.requantize(key)
-            if m == turn:
+            if loss is None:
                 loss = unit_loss
         return loss
 

@@ -99,8 +99,9 @@ class PolicyConfig:
 
     ``windows``: the windows, in ticks, of the windowed kinds' features (docs/method.md §4).
     ``members``: the deployed net is an ensemble of this many nets of its kind, trained from different
-    seeds; it decides on the mean of their probabilities and each labelled tick trains one of them, in
-    turn (docs/method.md §4). 1 is a single net.
+    seeds; it decides on the mean of their probabilities. Untrained, every member learns from every
+    labelled tick; started from a model, one member per labelled tick, in turn (docs/method.md §4).
+    1 is a single net.
     ``init``: a model file made by ``exo-daemon train`` to start from (``packaged:NAME`` for a shipped
     one); empty starts untrained. A model trained on simulated participants is refused unless
     ``init_allow_simulated`` is set, so it never drives real sensors by default (docs/models.md).

@@ -361,7 +361,9 @@ class CheckpointStore:
                 arrays, meta = self._read_one(path, expected_config_digest, expected_montage)
             except CheckpointRefused as err:
                 reasons.append(f"{path.name}: {err}")
-                log.warning("checkpoint %s refused: %s", path, err)
+                # the text, not the exception: a kept log record would keep its traceback's frames,
+                # and with them the refused file's bytes and arrays
+                log.warning("checkpoint %s refused: %s", path, str(err))
                 continue
             yield path, arrays, meta
 

@@ -60,7 +60,8 @@ def test_train_and_every_protocol_run_on_the_example_folder(
     capsys.readouterr()
     assert main([*argv, "--out", str(frozen)]) == 0  # no --nets: the nets the model holds
     report = _report(frozen)
-    assert list(report["nets"]) == ["control", "windowed_latent_gvf"] and report["baselines"] == {}
+    # the deployed net (the config's policy.net) first, as the model holds them
+    assert list(report["nets"]) == ["windowed_latent_gvf", "control"] and report["baselines"] == {}
     held = report["nets"]["windowed_latent_gvf"]["heldout"]["accuracy"]["per_participant"]
     assert set(held) == {pids[-1]}
     assert "No baselines" in capsys.readouterr().out

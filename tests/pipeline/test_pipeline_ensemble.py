@@ -55,24 +55,33 @@ def test_an_ensemble_decides_on_the_mean_of_its_members_probabilities() -> None:
     assert set(r.net_probs) == {"windowed_latent_gvf", "control"}  # members are not nets of their own
 
 
-def test_each_labelled_tick_trains_one_member_in_turn_and_every_member_stores_it() -> None:
+def test_untrained_members_all_learn_and_from_a_model_they_take_turns() -> None:
+    from exo_daemon.model import start_arrays
+
     c = config_from_dict({"skc": {"prototypes": 200, "active": [20, 5]}, "policy": {"members": 3}})
-    pipe = Pipeline(c)
     n = 90
     sets, labels = synthetic_stream(c, n, seed=3)
+    pipe = Pipeline(c)  # untrained: every layer learns, and every member on every labelled tick
     for s, y in zip(sets, labels, strict=True):
         pipe.step(s, y)
     units = [pipe.policies[k] for k in pipe.members[pipe.deployed]]
-    # the t-th labelled tick steps member t mod 3, once its window and the replay's half can be filled
+    # a step needs a full recent window and the replay's half (exo_daemon/policy/learner.py)
     ready = [t for t in range(n) if t + 1 >= c.learner.batch_recent and t >= c.learner.batch_replay]
-    assert [u.learner.updates for u in units] == [sum(t % 3 == m for t in ready) for m in range(3)]
-    assert pipe.learner_updates() == len(ready) and pipe.model_version() == sum(u.version for u in units)
+    assert [u.learner.updates for u in units] == [len(ready)] * 3
+    assert pipe.learner_updates() == 3 * len(ready) and pipe.model_version() == sum(u.version for u in units)
     assert {len(u.learner.buffer) for u in units} == {n}  # every member stored every labelled tick
-    sparse = Pipeline(c)  # labels on two ticks of three: still dealt to every member in turn
+
+    started = Pipeline(c)  # from a model (its first layer fixed): the labelled ticks are dealt in turn
+    started.start_from(start_arrays(pipe.state_arrays()))
+    before = [started.policies[k].learner.updates for k in started.members[started.deployed]]
+    seen = started.policies[started.members[started.deployed][0]].learner.buffer.seen
     for t, (s, y) in enumerate(zip(sets, labels, strict=True)):
-        sparse.step(s, y if t % 3 else None)
-    counts = [sparse.policies[k].learner.updates for k in sparse.members[sparse.deployed]]
-    assert min(counts) > 10 and max(counts) - min(counts) <= 1
+        started.step(s, y if t % 3 else None)  # labels on two ticks of three still reach every member
+    after = [started.policies[k].learner.updates for k in started.members[started.deployed]]
+    k = sum(1 for t in range(n) if t % 3)
+    assert [b - a for a, b in zip(before, after, strict=True)] == [
+        sum((seen + i) % 3 == m for i in range(k)) for m in range(3)
+    ]
 
 
 def test_an_ensemble_trains_each_member_on_its_own_wearers_and_decides_unseen_ticks() -> None:
