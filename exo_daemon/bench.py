@@ -113,9 +113,9 @@ def run_bench(
     with torch.inference_mode():
         stages["policy_fp32"] = _time(lambda i: unit.net(s32[i : i + 1], p32[i : i + 1]), n)
 
-    def learn_tick(i: int) -> None:  # one labelled tick of the deployed net: every member stores, one steps
-        for m, u in enumerate(members):
-            u.learner.observe(sigs[i], preds[i], labels[i], step=m == i % len(members))
+    def learn_tick(i: int) -> None:  # one labelled tick of the deployed net, as Pipeline.observe steps it
+        for u, step in zip(members, pipe.member_steps(pipe.deployed), strict=True):
+            u.learner.observe(sigs[i], preds[i], labels[i], step=step)
 
     stages["learn_step"] = _time(learn_tick, n)
     stages["tick"] = _time(lambda i: pipe.step(stream[i]), n)

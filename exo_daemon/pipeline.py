@@ -73,7 +73,7 @@ class TickResult:
 
 @dataclass(slots=True)
 class PolicyUnit:
-    """One policy net with its learner and its current int8 build; ``member`` of an ensemble of ``of``."""
+    """One policy net with its learner and its current int8 build; ``member`` of its net's ensemble."""
 
     net: PolicyNet
     learner: ContinualLearner
@@ -81,7 +81,6 @@ class PolicyUnit:
     version: int = 0  # number of int8 builds since start
     recalibration: CalibrationRun | None = None  # the running (or last finished) one: Pipeline.requantize
     member: int = 0
-    of: int = 1
 
     @property
     def windowed(self) -> bool:
@@ -145,7 +144,7 @@ class Pipeline:
                 learner = dataclasses.replace(config.learner, seed=config.learner.seed + offset)
                 net = build_net(name, n_in, self.gvfs.n_gvfs, len(config.terrains), policy)
                 int8 = Int8Policy.from_float(net, calib[:, :n_in], calib[:, n_in:])
-                self.policies[key] = PolicyUnit(net, ContinualLearner(net, learner), int8, member=m, of=k)
+                self.policies[key] = PolicyUnit(net, ContinualLearner(net, learner), int8, member=m)
         self.tick = 0
         self._last: Sensed | None = None
 
@@ -272,18 +271,24 @@ class Pipeline:
           steps member n mod K only, however the labels fall, so personalizing costs one net's CPU.
 
         A member that stepped re-quantizes on its own schedule (``learner.requantize_every``)."""
-        keys = self.members[net]
-        first = self.policies[keys[0]].learner
-        turn = None if first.fixed_layers == 0 else first.buffer.seen % len(keys)
         loss: float | None = None
-        for m, key in enumerate(keys):
+        for key, step in zip(self.members[net], self.member_steps(net), strict=True):
             unit = self.policies[key]
-            unit_loss = unit.learner.observe(*inputs(unit), label, step=turn in (None, m))
+            unit_loss = unit.learner.observe(*inputs(unit), label, step=step)
             if unit_loss is not None and unit.learner.updates % self.config.learner.requantize_every == 0:
                 self.requantize(key)
             if loss is None:
                 loss = unit_loss
         return loss
+
+    def member_steps(self, net: str) -> tuple[bool, ...]:
+        """Which of ``net``'s members take an Adam step on the next labelled sample (:meth:`observe`)."""
+        keys = self.members[net]
+        first = self.policies[keys[0]].learner
+        if first.fixed_layers == 0:
+            return (True,) * len(keys)
+        turn = first.buffer.seen % len(keys)
+        return tuple(m == turn for m in range(len(keys)))
 
     def requantize(self, name: str, full: bool = False) -> None:
         """Build a fresh int8 net from the float net and swap it in (atomic reference swap).
