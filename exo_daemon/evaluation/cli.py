@@ -30,8 +30,8 @@ from exo_daemon.model import ModelError
 from exo_daemon.policy.nets import deployed_net
 
 from . import sources, variant
-from .protocols import PROTOCOLS
 
+PROTOCOLS = ("prequential", "split", "lopo", "frozen")  # --protocol: one function each in .protocols
 ALL_NETS = ("control", "input_gvf", "latent_gvf", *variant.VARIANT_NETS, "windowed_latent_gvf")
 DEFAULT_HUGADB = "../shared/data/hugadb"
 MONTAGES = ("full", "acc_emg")

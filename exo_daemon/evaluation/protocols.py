@@ -44,7 +44,6 @@ from . import metrics
 from .gating import gate_modes
 from .sources import TickSource, stream_labels
 
-PROTOCOLS = ("prequential", "split", "lopo", "frozen")
 LDA_WINDOW = 10  # ticks: ~300 ms at 33 Hz, the standard analysis window
 STEADY_STATE_S = 1.0  # a tick this close to a label change is a transition tick (docs/method.md §6)
 IntArray = NDArray[np.int64]
