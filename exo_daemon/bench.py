@@ -88,6 +88,10 @@ def run_bench(
     config = config or default_config()
     single_threaded_math()
     sets, labels = synthetic_stream(config, warmup + n)
+    # First, and dropped before the timed pipeline is made: the daemon holds one pipeline, and so
+    # does this process at any time, so the peak RSS is one pipeline's with the bench's own data.
+    untrained = _learn_throughput(Pipeline(config), sets, labels, warmup) if init else None
+    gc.collect()
     pipe = _started(config, init)
     for i in range(warmup):  # warm-up: fill the GVFs, the replay buffer, the caches
         pipe.step(sets[i], labels[i])
@@ -128,7 +132,7 @@ def run_bench(
     for i, s in enumerate(stream):
         pipe.step(s, labels[warmup + i])
     learn = n / (time.perf_counter() - t0)
-    untrained = _learn_throughput(Pipeline(config), sets, labels, warmup) if init else learn
+    untrained = learn if untrained is None else untrained
     gc.unfreeze()
     return {
         "init": init,

@@ -26,7 +26,7 @@ from exo_daemon.config import Config
 from exo_daemon.features import SelectiveKanervaCoder
 from exo_daemon.features.window import WindowFeatures
 from exo_daemon.gvf import GVFBank
-from exo_daemon.policy.int8 import Int8Policy
+from exo_daemon.policy.int8 import Int8Ensemble, Int8Policy
 from exo_daemon.policy.learner import ContinualLearner
 from exo_daemon.policy.nets import NET_KINDS, WINDOWED_KINDS, PolicyNet, build_net
 from exo_daemon.policy.quantize import CalibrationRun
@@ -145,6 +145,7 @@ class Pipeline:
                 net = build_net(name, n_in, self.gvfs.n_gvfs, len(config.terrains), policy)
                 int8 = Int8Policy.from_float(net, calib[:, :n_in], calib[:, n_in:])
                 self.policies[key] = PolicyUnit(net, ContinualLearner(net, learner), int8, member=m)
+        self._stacks: dict[str, Int8Ensemble] = {}  # an ensemble's members' builds, side by side
         self.tick = 0
         self._last: Sensed | None = None
 
@@ -173,8 +174,8 @@ class Pipeline:
         self.gvfs.values(self.coder.active(last.state))
         if self.uses_windows and not self.windows.empty:
             self.windows.current()
-        for unit in self.policies.values():  # every ensemble member
-            unit.int8.logits(*last.inputs(unit))
+        for net in self.nets:  # every ensemble member
+            self._int8_probs(net, last)
 
     def infer(self, sample_set: SampleSet) -> TickResult:
         """:meth:`sense` (the GVFs' TOTD step left pending), then decide with every int8 policy."""
@@ -208,8 +209,28 @@ class Pipeline:
 
     def probs(self, sensed: Sensed) -> dict[str, NDArray[np.float32]]:
         """Every net's int8 probabilities on one tick's sensed inputs (an ensemble's: the mean)."""
-        each = {k: softmax(u.int8.logits(*sensed.inputs(u))) for k, u in self.policies.items()}
-        return {n: self._mean(each, n) for n in self.nets}
+        return {n: self._int8_probs(n, sensed) for n in self.nets}
+
+    def _int8_probs(self, net: str, sensed: Sensed) -> NDArray[np.float32]:
+        """``net``'s int8 probabilities on one tick; an ensemble's members run side by side
+        (:class:`.policy.int8.Int8Ensemble`: each member's logits, bit for bit), then their mean."""
+        keys = self.members[net]
+        if len(keys) == 1:
+            unit = self.policies[keys[0]]
+            return softmax(unit.int8.logits(*sensed.inputs(unit)))
+        each = softmax(self._stack(net).logits(*sensed.inputs(self.policies[keys[0]])))
+        return np.asarray(each.mean(axis=0), dtype=np.float32)
+
+    def _stack(self, net: str) -> Int8Ensemble:
+        """``net``'s members' current int8 builds side by side (a swapped member copied in)."""
+        builds = [self.policies[k].int8 for k in self.members[net]]
+        stack = self._stacks.get(net)
+        if stack is None:
+            stack = self._stacks[net] = Int8Ensemble(builds)
+        for m, b in enumerate(builds):
+            if stack.members[m] is not b:
+                stack.swap(m, b)
+        return stack
 
     def _mean(self, each: Mapping[str, NDArray[np.float32]], net: str) -> NDArray[np.float32]:
         """A net's probabilities: its one member's, or the mean of its ensemble members' (§4)."""
@@ -324,6 +345,9 @@ class Pipeline:
                 cal = run.advance()  # a new Calibration when it finishes
             unit.int8 = unit.int8.requantized(unit.net, cal, fixed)
         unit.version += 1
+        net = next(n for n, keys in self.members.items() if name in keys)
+        if len(self.members[net]) > 1:  # now, while learning, rather than in the next tick's decision
+            self._stack(net)  # copies the new build in
 
     def state_arrays(self) -> dict[str, NDArray[np.generic]]:
         """All learned state as named arrays (for checkpoints; no pickle): prototypes, GVF weights and

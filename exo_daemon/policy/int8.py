@@ -26,6 +26,7 @@ by reference. Its single-sample scratch rows are its one mutable part: call :met
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -309,3 +310,98 @@ def torch_logits(
         p = torch.as_tensor(np.asarray(predictions, dtype=np.float32))
         out: NDArray[np.float32] = net(s, p).numpy().copy()
         return out
+
+
+class Int8Ensemble:
+    """The fast path of :meth:`Int8Policy.logits` for the K int8 builds of one net (an ensemble's members,
+    docs/method.md §4), run side by side: each member's products are its own (the same ``row·F``), while
+    the input coding, the requantizing clamps and the dequantization run once on ``[K, ·]`` stacks, so the
+    logits equal each member's own bit for bit at less Python overhead.
+
+    Each layer's ``F`` lives stacked ``[K, 1 + in, out]``. Unlike an ``Int8Policy`` the stacks are
+    mutable: :meth:`swap` copies a new build of one member into them, only the layers whose arrays that
+    build did not take over from the one before (a fixed first layer stays, docs/method.md §5). One
+    thread owns an ensemble: swap between ticks, never during :meth:`logits`."""
+
+    __slots__ = ("_layers", "_out", "_p", "_s", "_stacks", "members")
+
+    def __init__(self, members: Sequence[Int8Policy]) -> None:
+        """Stack ``members`` (builds of one net: the same kind and shapes, else ValueError)."""
+        first, k = members[0], len(members)
+        for m in members:
+            self._check(m, first)
+        shape = [f.shape for f in _own(first)]
+        stacked = [np.stack(own) for own in zip(*(_own(m) for m in members), strict=True)]
+        rows = [np.ones((k, s[0])) for s in shape]  # per member: the constant 1, then its input codes
+        accs = [np.zeros((k, s[1])) for s in shape]
+        dots = [tuple(zip(rows[i], f, accs[i], strict=True)) for i, f in enumerate(stacked)]
+        self._layers = [(dots[i], accs[i], rows[i + 1][:, 1 : 1 + s[1]]) for i, s in enumerate(shape[:-1])]
+        dequant = np.stack([m._out[3] for m in members])
+        self._out = (dots[-1], accs[-1], dequant)
+        grids, segments = [], []
+        for j, (width, at) in enumerate(((first.n_signals, 0), (first.n_predictions, first.pred_layer))):
+            inv = np.stack([(m._s, m._p)[j][0] for m in members])
+            half = np.array([[(m._s, m._p)[j][1]] for m in members])  # [K, 1]
+            codes = (
+                None
+                if at < 0
+                else rows[at][:, 1 : 1 + width]
+                if j == 0
+                else rows[at][:, shape[at][0] - width :]
+            )
+            segments.append((inv, half, np.zeros((k, width)), codes))
+            grids += [inv, half]
+        self._s, self._p = segments
+        self._stacks = (stacked, dequant, grids)
+        self.members = list(members)
+
+    @staticmethod
+    def _check(build: Int8Policy, first: Int8Policy) -> None:
+        same = (build.kind, build.pred_layer, [f.shape for f in _own(build)])
+        if same != (first.kind, first.pred_layer, [f.shape for f in _own(first)]):
+            raise ValueError("an ensemble's members must be int8 builds of one net")
+
+    def swap(self, member: int, build: Int8Policy) -> None:
+        """Member ``member`` decides with ``build`` from now on (a build of the same net, else ValueError)."""
+        self._check(build, self.members[0])
+        stacked, dequant, grids = self._stacks
+        for f, new, old in zip(stacked, _own(build), _own(self.members[member]), strict=True):
+            if new is not old:  # a layer the build took over keeps its stacked copy
+                f[member] = new
+        dequant[member] = build._out[3]
+        for j, (inv, half) in enumerate(zip(grids[::2], grids[1::2], strict=True)):
+            inv[member], half[member] = (build._s, build._p)[j][:2]
+        self.members[member] = build
+
+    def logits(self, signals: NDArray[np.floating], predictions: NDArray[np.floating]) -> NDArray[np.float32]:
+        """float32 logits ``[K, n_terrains]`` of one sample, one row per member; checks as
+        :meth:`Int8Policy.logits`."""
+        first = self.members[0]
+        signals, predictions = np.asarray(signals), np.asarray(predictions)
+        if signals.shape != (first.n_signals,) or predictions.shape != (first.n_predictions,):
+            build.check_rows("signals", signals, first.n_signals, batch=False)
+            build.check_rows("predictions", predictions, first.n_predictions, batch=False)
+        if not (math.isfinite(signals.dot(signals)) and math.isfinite(predictions.dot(predictions))):
+            raise ValueError("signals and predictions must be finite")
+        for x, (inv, half, tmp, codes) in ((signals, self._s), (predictions, self._p)):
+            if codes is not None:  # as Int8Policy.logits, one row per member
+                np.multiply(x, inv, out=tmp)
+                tmp += half
+                np.floor(tmp, out=tmp)
+                np.maximum(tmp, 0.0, out=tmp)
+                np.minimum(tmp, float(CODES), out=codes)
+        for dots, acc, nxt in self._layers:
+            for row, f, out in dots:
+                row.dot(f, out=out)
+            np.floor(acc, out=acc)
+            np.maximum(acc, 0.0, out=acc)
+            np.minimum(acc, float(CODES), out=nxt)
+        dots, acc, dequant = self._out
+        for row, f, out in dots:
+            row.dot(f, out=out)
+        return np.multiply(acc, dequant, dtype=np.float32)
+
+
+def _own(policy: Int8Policy) -> list[FloatArray]:
+    """``policy``'s ``F`` of every layer (module docstring), first to last."""
+    return [f for f, *_ in (*policy._layers, policy._out)]

@@ -50,7 +50,7 @@ def test_an_ensemble_decides_on_the_mean_of_its_members_probabilities() -> None:
     sensed = pipe._last
     assert sensed is not None
     each = [softmax(pipe.policies[k].int8.logits(*sensed.inputs(pipe.policies[k]))) for k in MEMBERS]
-    np.testing.assert_allclose(r.probs, np.mean(each, axis=0), rtol=1e-6)
+    np.testing.assert_array_equal(r.probs, np.mean(each, axis=0))  # side by side: each member's own
     assert not np.allclose(each[0], each[1])  # the mean is not one member's vote
     assert set(r.net_probs) == {"windowed_latent_gvf", "control"}  # members are not nets of their own
 
