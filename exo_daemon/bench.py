@@ -180,10 +180,15 @@ def _busy(stop_at: float, cpu: int | None) -> None:  # pragma: no cover - runs i
 
 @flushed_denormals()
 def run_realtime(
-    seconds: float, loaded: bool, probe_samples: int = 0, init: str = PAPER_MODEL
+    seconds: float,
+    loaded: bool,
+    probe_samples: int = 0,
+    init: str = PAPER_MODEL,
+    config: Config | None = None,
 ) -> dict[str, Any]:
     """The daemon's real 33 Hz loop with learning on simulated nodes and real Zenoh (docs/method.md §8),
-    started from the model ``init`` (``policy.init``; empty: untrained).
+    on ``config`` (default: the packaged one), started from the model ``init`` (``policy.init``; empty:
+    untrained).
 
     ``loaded``: a busy process is pinned to the core the loop is not on. ``probe_samples``: a Zenoh
     subscriber in another process receives that many mode samples; their age since tick start is
@@ -203,7 +208,7 @@ def run_realtime(
     from exo_daemon.zenoh_link.protocol import Keys, decode_mode
 
     single_threaded_math()
-    base = default_config()
+    base = config or default_config()
     rig = SimRig(
         seconds,
         premade=True,
@@ -280,10 +285,9 @@ def run_full_bench(
     started from the model ``init`` (empty: untrained)."""
     result = run_bench(config, n=n, init=init)
     if realtime_s > 0:
-        idle = run_realtime(
-            realtime_s, loaded=False, probe_samples=min(2000, int(realtime_s * 30)), init=init
-        )
-        loaded = run_realtime(realtime_s, loaded=True, init=init)
+        probes = min(2000, int(realtime_s * 30))
+        idle = run_realtime(realtime_s, loaded=False, probe_samples=probes, init=init, config=config)
+        loaded = run_realtime(realtime_s, loaded=True, init=init, config=config)
         result["e2e_ms"] = {k: idle["e2e_ms"][k] for k in ("p50", "p99")}
         result["realtime"] = {
             "seconds": realtime_s,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -9,6 +10,7 @@ import pytest
 
 from exo_daemon import cli
 from exo_daemon.bench import run_realtime
+from exo_daemon.config import default_config
 from exo_daemon.daemon.demo import SimRig
 
 DEMO_KEYS = {"ticks", "deadline_misses", "accuracy", "mode_samples_received", "mode_switches", "faults"}
@@ -43,6 +45,13 @@ def test_realtime_run_measures_end_to_end_latency_at_a_subscriber_in_another_pro
     e2e = r["e2e_ms"]
     assert e2e["samples"] == 60
     assert 0.0 < e2e["p50"] <= e2e["p99"] < 1000.0  # ages since tick start: positive, finite
+
+
+def test_realtime_run_runs_the_given_config() -> None:
+    base = default_config()
+    slow = dataclasses.replace(base, loop=dataclasses.replace(base.loop, rate_hz=20.0))
+    r = run_realtime(3.0, loaded=False, init="", config=slow)
+    assert 50 <= r["ticks"] <= 64  # 3 s at 20 Hz, not at the packaged 33 Hz
 
 
 def test_node_phase_is_a_fraction_of_the_period() -> None:
