@@ -49,7 +49,7 @@ gvf:
 policy:
   net: windowed_latent_gvf  # the deployed net (docs/method.md §4); the paper's: control | input_gvf | latent_gvf
   windows: [3, 10, 33, 66]  # ticks (90 ms, 300 ms, 1 s, 2 s) of the windowed features (docs/method.md §4)
-  members: 1              # 3: an ensemble, more accurate held out but over the CPU targets (docs/results/candidates.md)
+  members: 3              # the deployed net as an ensemble of three, from different seeds (docs/method.md §4); 1: one net
   init: ""                # a model from `exo-daemon train` (docs/models.md); empty: start untrained
   encoder: [64, 32]       # decreasing-size encoding layers
   head: [32]
