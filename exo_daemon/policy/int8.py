@@ -249,19 +249,7 @@ class Int8Policy:
 
     def logits(self, signals: NDArray[np.floating], predictions: NDArray[np.floating]) -> NDArray[np.float32]:
         """float32 logits of one sample (the fast path); ValueError on a wrong shape or a non-finite value."""
-        signals, predictions = np.asarray(signals), np.asarray(predictions)
-        if signals.shape != (self.n_signals,) or predictions.shape != (self.n_predictions,):
-            build.check_rows("signals", signals, self.n_signals, batch=False)
-            build.check_rows("predictions", predictions, self.n_predictions, batch=False)
-        if not (math.isfinite(signals.dot(signals)) and math.isfinite(predictions.dot(predictions))):
-            raise ValueError("signals and predictions must be finite")
-        for x, (inv, half, tmp, codes) in ((signals, self._s), (predictions, self._p)):
-            if codes is not None:  # input_codes, one step at a time, into the layer's row
-                np.multiply(x, inv, out=tmp)
-                tmp += half
-                np.floor(tmp, out=tmp)
-                np.maximum(tmp, 0.0, out=tmp)
-                np.minimum(tmp, float(CODES), out=codes)
+        _code_inputs(signals, predictions, self, self)
         for f, row, acc, nxt in self._layers:
             row.dot(f, out=acc)
             np.floor(acc, out=acc)
@@ -376,20 +364,7 @@ class Int8Ensemble:
     def logits(self, signals: NDArray[np.floating], predictions: NDArray[np.floating]) -> NDArray[np.float32]:
         """float32 logits ``[K, n_terrains]`` of one sample, one row per member; checks as
         :meth:`Int8Policy.logits`."""
-        first = self.members[0]
-        signals, predictions = np.asarray(signals), np.asarray(predictions)
-        if signals.shape != (first.n_signals,) or predictions.shape != (first.n_predictions,):
-            build.check_rows("signals", signals, first.n_signals, batch=False)
-            build.check_rows("predictions", predictions, first.n_predictions, batch=False)
-        if not (math.isfinite(signals.dot(signals)) and math.isfinite(predictions.dot(predictions))):
-            raise ValueError("signals and predictions must be finite")
-        for x, (inv, half, tmp, codes) in ((signals, self._s), (predictions, self._p)):
-            if codes is not None:  # as Int8Policy.logits, one row per member
-                np.multiply(x, inv, out=tmp)
-                tmp += half
-                np.floor(tmp, out=tmp)
-                np.maximum(tmp, 0.0, out=tmp)
-                np.minimum(tmp, float(CODES), out=codes)
+        _code_inputs(signals, predictions, self, self.members[0])  # one row per member
         for dots, acc, nxt in self._layers:
             for row, f, out in dots:
                 row.dot(f, out=out)
@@ -400,6 +375,29 @@ class Int8Ensemble:
         for row, f, out in dots:
             row.dot(f, out=out)
         return np.multiply(acc, dequant, dtype=np.float32)
+
+
+def _code_inputs(
+    signals: NDArray[np.floating],
+    predictions: NDArray[np.floating],
+    into: Int8Policy | Int8Ensemble,
+    like: Int8Policy,
+) -> None:
+    """Check one sample (ValueError on a shape other than ``like``'s inputs, or a non-finite value), then
+    write its input codes, one step at a time, into the rows of ``into``'s layers that take them."""
+    signals, predictions = np.asarray(signals), np.asarray(predictions)
+    if signals.shape != (like.n_signals,) or predictions.shape != (like.n_predictions,):
+        build.check_rows("signals", signals, like.n_signals, batch=False)
+        build.check_rows("predictions", predictions, like.n_predictions, batch=False)
+    if not (math.isfinite(signals.dot(signals)) and math.isfinite(predictions.dot(predictions))):
+        raise ValueError("signals and predictions must be finite")
+    for x, (inv, half, tmp, codes) in ((signals, into._s), (predictions, into._p)):
+        if codes is not None:
+            np.multiply(x, inv, out=tmp)
+            tmp += half
+            np.floor(tmp, out=tmp)
+            np.maximum(tmp, 0.0, out=tmp)
+            np.minimum(tmp, float(CODES), out=codes)
 
 
 def _own(policy: Int8Policy) -> list[FloatArray]:
