@@ -27,7 +27,7 @@ from exo_daemon.sample_set import SampleSet
 
 SMALL = {
     "skc": {"prototypes": 200, "active": [20, 10, 5]},
-    "policy": {"encoder": [16, 8], "head": [8]},
+    "policy": {"encoder": [16, 8], "head": [8], "members": 1},  # one net: the counts below are its own
     "learner": {"buffer_capacity": 48, "batch_recent": 4, "batch_replay": 4, "calibration_samples": 32},
     "checkpoint": {"interval_s": 1000.0},
 }

@@ -42,7 +42,7 @@ WRITE_CHUNKS = 10
 MAX_RUN_S = 60.0  # a run the parent forgot ends itself (the test then fails: not killed)
 SMALL: dict[str, Any] = {
     "skc": {"prototypes": 200, "active": [20, 10, 5]},
-    "policy": {"encoder": [16, 8], "head": [8]},
+    "policy": {"encoder": [16, 8], "head": [8], "members": 1},  # one net: an update per labelled tick
     "learner": {
         "buffer_capacity": 64,
         "batch_recent": 4,
