@@ -38,6 +38,7 @@ FloatArray = NDArray[np.float64]
 F = FloatArray  # short, for signatures
 CODES, QMAX, M_BITS = 255, 127, 22  # codes c in 0..255 (int8 q = c − 128); weights ±127; M < 2**22
 EXACT, HEADROOM, BIAS_LIMIT = 2**53, 1.2, 2**30  # float64 holds every integer below EXACT
+EXACT32 = 2**24  # float32 holds every integer below EXACT32
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,7 +103,8 @@ def _weight_codes(w: F, step: F) -> tuple[F, F]:
     w_eff = w * step
     scale = np.maximum(w_eff.max(axis=1), -w_eff.min(axis=1))  # max_j |W_ij·s_j| without an |·| pass
     scale /= QMAX
-    scale[scale == 0] = 1.0 / QMAX
+    if not scale.all():  # a row of zeros
+        scale[scale == 0] = 1.0 / QMAX
     np.divide(w_eff, scale[:, None], out=w_eff)
     return np.rint(w_eff, out=w_eff), scale
 
@@ -124,7 +126,13 @@ def _layer(
     """``(Wq, Bq, a, M, sh)`` of one layer (``Wq``, ``Bq`` as floats; ``M``, ``sh`` only for a hidden
     layer, whose output steps are ``out``)."""
     wq, scale = _weight_codes(w, step)
-    bq = np.clip(np.rint((w @ x_mean + b) / scale - wq @ c_mean), -BIAS_LIMIT, BIAS_LIMIT)
+    bq = w @ x_mean
+    bq += b
+    bq /= scale
+    bq -= wq @ c_mean
+    np.rint(bq, out=bq)
+    np.minimum(bq, BIAS_LIMIT, out=bq)
+    np.maximum(bq, -BIAS_LIMIT, out=bq)  # the clamp to ±BIAS_LIMIT, in place
     if out is None:
         return wq, bq, scale, np.zeros(0, dtype=np.int64), 0
     ratio = scale / out
@@ -331,7 +339,10 @@ class CalibrationRun:
             self._grids = (s_grid, p_grid)
             self._means = [x[0] / n for x in self._x]
             self._hidden = [_hidden_step(t) for t in self._top]
-            self._wq0 = _weight_codes(self._layers[0][0], self._in_step(0))[0]
+            wq0 = _weight_codes(self._layers[0][0], self._in_step(0))[0]
+            # P_r's partial sums stay below 255·Σ_j |Wq_0ij|: exact in float32 too where that is below 2^24
+            exact32 = CODES * float(np.abs(wq0).sum(axis=1).max()) < EXACT32
+            self._wq0 = wq0.astype(np.float32) if exact32 else wq0
 
     def _in_step(self, i: int) -> FloatArray:
         """Layer ``i``'s input steps: the signals' or the previous layer's, the predictions' appended where
@@ -348,7 +359,8 @@ class CalibrationRun:
             input_codes(pred, 1.0 / p_step, p_k, out=xc[:, self._n_s :])
         self._csum += xc.sum(axis=0)  # integers: exact in any order
         if len(self._layers) > 1:
-            np.matmul(xc, self._wq0.T, out=self._p[lo:hi])  # integers < 2^31: exact
+            codes = xc.astype(np.float32) if self._wq0.dtype == np.float32 else xc  # 0..255: exact
+            self._p[lo:hi] = np.matmul(codes, self._wq0.T)  # integers < 2^31: exact
 
     def _chain(self, i: int) -> Calibration | None:
         """Hidden layer ``i`` of the int8 chain on all rows (class docstring); the result after the last."""

@@ -17,7 +17,7 @@ from conftest import predictions_for, timescales, toy_terrains
 
 from exo_daemon.config.schema import LearnerConfig, PolicyConfig
 from exo_daemon.policy import quantize as build
-from exo_daemon.policy.int8 import Int8Policy, _fused, _fused_built
+from exo_daemon.policy.int8 import Int8Policy, _fused, _fused_built, _own
 from exo_daemon.policy.learner import ContinualLearner, FlatAdam
 from exo_daemon.policy.nets import NET_KINDS, PolicyNet, build_net
 
@@ -150,10 +150,13 @@ def test_the_trusted_build_is_the_validating_constructors(kind: str, nets: dict)
             assert a.keys() == b.keys()
             for key in a:
                 _same(a[key], b[key], key)
-            layers = [*got._layers, got._out]
-            for (f, *_), (g, *_) in zip(layers, [*want._layers, want._out], strict=True):
+            for (f, scale), (g, want_scale) in zip(_own(got), _own(want), strict=True):
                 _same(f, g, "F")
                 assert not f.flags.writeable
+                assert (scale is None) == (want_scale is None)
+                if scale is not None:
+                    _same(scale, want_scale, "M·2^−sh")
+                    assert not scale.flags.writeable
             for x, y in zip(got._s[:2] + got._p[:2], want._s[:2] + want._p[:2], strict=True):
                 _same(x, y, "grid")
             assert all(not v.flags.writeable for v in got._arrays.values())
@@ -177,15 +180,19 @@ def test_a_layer_beyond_the_cheap_bound_is_checked_as_before() -> None:
     for bq in (rng.integers(-1000, 1000, 5).astype(np.float64), np.full(5, 2.0**30)):
         layer = (wq, bq, np.ones(5), mult, sh)
         wq8, bq32 = wq.astype(np.int8), bq.astype(np.int32)
-        for hidden in (True, False):
+        for hidden, integer in ((True, False), (True, True), (False, False)):
             m = mult if hidden else None
             try:
-                want = _fused(wq8, bq32, m, sh if hidden else 0, 0)
+                want = _fused(wq8, bq32, m, sh if hidden else 0, 0, integer)
             except ValueError as err:
                 with pytest.raises(ValueError, match=str(err)[:20]):
-                    _fused_built(layer, wq8, hidden, 0)
+                    _fused_built(layer, wq8, hidden, 0, integer)
                 continue
-            _same(_fused_built(layer, wq8, hidden, 0), want, "F")
+            got = _fused_built(layer, wq8, hidden, 0, integer)
+            _same(got[0], want[0], "F")
+            assert (got[1] is None) == (want[1] is None) == (not integer)
+            if integer:
+                _same(got[1], want[1], "M·2^−sh")
 
 
 @pytest.mark.parametrize("kind", NET_KINDS)

@@ -170,3 +170,29 @@ def test_bad_rows_are_refused(nets: dict) -> None:
     run.advance()
     with pytest.raises(ValueError, match="non-finite"):
         run.advance()
+
+
+def test_the_first_layer_products_in_float32_and_float64(nets: dict) -> None:
+    """The int8 pass carries ``P_r = Wq_0·c_r`` in float32 where ``255·Σ_j |Wq_0ij| < 2^24`` (exact), else in
+    float64: both give the one-shot's arrays bit for bit (one chunk: the one-shot's own arithmetic)."""
+    net, buf = nets["windowed_latent_gvf"]
+    rng = np.random.default_rng(3)
+    sig = rng.uniform(0.0, 1.0, buf.signals.shape).astype(np.float32)  # one range in every column
+    pred = buf.predictions
+    first = net.linear_layers()[0]
+    saved = first.weight.detach().clone()
+    try:
+        for wide, dtype in ((False, np.float32), (True, np.float64)):
+            if wide:  # every |Wq_0ij| near 127: 255·127·600 > 2^24
+                with torch.no_grad():
+                    first.weight.copy_(torch.sign(saved) * 0.01)
+            want = calibrate(net, sig, pred)
+            for chunk in (len(sig), 250):
+                run = CalibrationRun(net, sig, pred, chunk)
+                got = run.run()
+                assert run._wq0.dtype == dtype
+                _assert_same(got, want)
+                assert _assert_same_arrays(net, got, want) or chunk != len(sig)
+    finally:
+        with torch.no_grad():
+            first.weight.copy_(saved)

@@ -18,6 +18,7 @@ Never imports torch (about a minute under emulation) nor exo_daemon beyond the p
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import signal
@@ -77,6 +78,22 @@ def wait_for(what: str, pred: Any, timeout: float, every: float = 1.0) -> Any:
             say("journal: " + " | ".join(tail.strip().splitlines()[-4:])[:600])
         time.sleep(every)
     raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def inject_until(what: str, send: Any, pred: Any, timeout: float, resend_s: float = 5.0) -> tuple[Any, int]:
+    """``send()`` an error frame, then again every ``resend_s`` until ``pred()`` holds (a frame the daemon's
+    socket missed, e.g. while it reopened after the link came back, would otherwise stall the step);
+    the value and how many frames it took."""
+    sent, last = 0, -math.inf
+
+    def seen() -> Any:
+        nonlocal sent, last
+        if time.monotonic() - last >= resend_s:
+            send()
+            sent, last = sent + 1, time.monotonic()
+        return pred()
+
+    return wait_for(what, seen, timeout), sent
 
 
 def step(name: str, **data: Any) -> None:
@@ -338,24 +355,24 @@ def main() -> None:
     # 6. error frames injected on vcan0 (CAN_ERR_BUSOFF, then CAN_ERR_RESTARTED; CRTL passive)
     es = error_frame_socket()
     t = time.monotonic()
-    send_error_frame(es, 0x40)  # CAN_ERR_BUSOFF
-    off = wait_for(
+    off, n_off = inject_until(
         "CAN_BUS_OFF from an error frame",
+        lambda: send_error_frame(es, 0x40),  # CAN_ERR_BUSOFF
         lambda: next((d for d in listener.statuses_since(t) if "CAN_BUS_OFF" in d["faults"]), None),
         timeout=30,
     )
     time.sleep(1.5)
     t = time.monotonic()
-    send_error_frame(es, 0x100)  # CAN_ERR_RESTARTED
-    restarted = wait_for(
+    restarted, n_restarted = inject_until(
         "recovery after CAN_ERR_RESTARTED",
+        lambda: send_error_frame(es, 0x100),  # CAN_ERR_RESTARTED
         lambda: next((d for d in listener.statuses_since(t + 1.5) if "CAN_BUS_OFF" not in d["faults"]), None),
         timeout=30,
     )
     t = time.monotonic()
-    send_error_frame(es, 0x04, 0x20)  # CAN_ERR_CRTL, CAN_ERR_CRTL_TX_PASSIVE
-    passive = wait_for(
+    passive, n_passive = inject_until(
         "error-passive from an error frame",
+        lambda: send_error_frame(es, 0x04, 0x20),  # CAN_ERR_CRTL, CAN_ERR_CRTL_TX_PASSIVE
         lambda: next(
             (d for d in listener.statuses_since(t) if any("error-passive" in x for x in d["fault_details"])),
             None,
@@ -370,6 +387,7 @@ def main() -> None:
         busoff_details=[x for x in off["fault_details"] if "CAN" in x][:3],
         after_restarted_faults=restarted["faults"],
         passive_details=[x for x in passive["fault_details"] if "CAN" in x][:3],
+        frames_sent={"busoff": n_off, "restarted": n_restarted, "passive": n_passive},
     )
 
     # 7. the hardening score, online, as systemd itself computes it
