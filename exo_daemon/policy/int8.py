@@ -92,9 +92,8 @@ def _fused_built(
         ok = ok and 1 <= sh < 62 and beta * m_max + 2.0 ** (sh - 1) < EXACT
     if not ok:
         return _fused(wq.astype(np.int8), bq.astype(np.int32), mult if hidden else None, sh, i, integer)
-    if integer:  # the bound of _fused, from integers < 2^53 in float64: exact
-        exact32 = float((np.abs(wq).sum(axis=1) * CODES + np.abs(bq)).max()) < EXACT32
-        g: LayerArray = np.empty((1 + wq.shape[1], wq.shape[0]), dtype=np.float32 if exact32 else np.float64)
+    if integer:
+        g: LayerArray = np.empty((1 + wq.shape[1], wq.shape[0]), dtype=build.sum_dtype(wq, bq))
         g[0], g[1:] = bq, wq8.T
         scale = np.asarray(mult * 2.0**-sh, dtype=np.float64)
         g.setflags(write=False)
@@ -191,8 +190,8 @@ class Int8Policy:
             )
             fresh = list(arrays.values())
         else:  # the grids' arrays and the kept layers' are the previous build's (read-only, checked there)
-            fresh = [v for k, v in arrays.items() if k.startswith("layer")]
-            arrays = {**same._arrays, **{k: v for k, v in arrays.items() if k.startswith("layer")}}
+            layers_new = {k: v for k, v in arrays.items() if k.startswith("layer")}
+            fresh, arrays = list(layers_new.values()), {**same._arrays, **layers_new}
         for a in fresh:
             a.setflags(write=False)  # new arrays, referenced nowhere else
         steps = [np.asarray(arrays[f"{k}/step"], dtype=np.float64) for k in ("signals", "predictions")]

@@ -109,6 +109,16 @@ def _weight_codes(w: F, step: F) -> tuple[F, F]:
     return np.rint(w_eff, out=w_eff), scale
 
 
+def sum_dtype(wq: F, bq: F | None = None) -> type[np.float32] | type[np.float64]:
+    """The dtype that holds every partial sum of ``Σ_j Wq_ij·c_j (+ Bq_i)`` over codes ``c`` in 0..255
+    exactly: float32 where ``Σ_j |Wq_ij|·255 (+ |Bq_i|) < 2^24`` in every row, else float64 (``Wq``,
+    ``Bq`` as floats: integers below 2^53, so the bound itself is exact)."""
+    bound = np.abs(wq).sum(axis=1) * CODES
+    if bq is not None:
+        bound += np.abs(bq)
+    return np.float32 if float(bound.max(initial=0.0)) < EXACT32 else np.float64
+
+
 def _hidden_step(top: F) -> F:
     """``t_i = 1.2·max(z_i) / 255`` from a hidden layer's per-channel maxima (a silent channel borrows
     the layer's largest)."""
@@ -340,9 +350,7 @@ class CalibrationRun:
             self._means = [x[0] / n for x in self._x]
             self._hidden = [_hidden_step(t) for t in self._top]
             wq0 = _weight_codes(self._layers[0][0], self._in_step(0))[0]
-            # P_r's partial sums stay below 255·Σ_j |Wq_0ij|: exact in float32 too where that is below 2^24
-            exact32 = CODES * float(np.abs(wq0).sum(axis=1).max()) < EXACT32
-            self._wq0 = wq0.astype(np.float32) if exact32 else wq0
+            self._wq0 = wq0.astype(sum_dtype(wq0))  # P_r's products, exact (float32 where it can)
 
     def _in_step(self, i: int) -> FloatArray:
         """Layer ``i``'s input steps: the signals' or the previous layer's, the predictions' appended where
