@@ -1,8 +1,12 @@
-"""``exo-daemon bench``: per-stage latency and throughput of the learning core on the paper's configuration.
+"""``exo-daemon bench``: what the daemon costs on the paper's configuration, each figure beside its target.
 
-Stages are timed in isolation on a realistic stream (smooth, correlated signals through the real
-pipeline objects), after a warm-up, with the garbage collector frozen as the daemon does. Figures are
-microseconds (p50/p99) unless named otherwise.
+The service's cost is measured in the real-time runs (:func:`run_realtime`): the daemon's real 33 Hz
+loop, learning from the labels the simulated nodes send, for 120 s idle and 120 s with the other core
+busy. Its figures are the CPU share of one core (process CPU time / wall time), the tick's p99 with
+learning, the deadline misses and the end-to-end latency. The stages are timed back to back on a
+realistic stream (smooth, correlated signals through the real pipeline objects), after a warm-up, with
+the garbage collector frozen as the daemon does; stage figures are microseconds (p50/p99), the tick
+without learning has a target, the rest is information. The targets: :data:`TARGETS`, docs/method.md §8.
 """
 
 from __future__ import annotations
@@ -84,7 +88,8 @@ def run_bench(
 ) -> dict[str, Any]:
     """Measure every stage of a pipeline started from ``init`` (empty: untrained); returns the JSON
     document ``exo-daemon bench --json`` writes. ``learn_untrained`` is the throughput with learning of
-    an untrained start, whose nets learn every layer (docs/method.md §5)."""
+    an untrained start, whose nets learn every layer (docs/method.md §5), timed on a pipeline of its own
+    (None when ``init`` is empty: ``learn`` is then that figure)."""
     config = config or default_config()
     single_threaded_math()
     sets, labels = synthetic_stream(config, warmup + n)
@@ -132,7 +137,6 @@ def run_bench(
     for i, s in enumerate(stream):
         pipe.step(s, labels[warmup + i])
     learn = n / (time.perf_counter() - t0)
-    untrained = learn if untrained is None else untrained
     gc.unfreeze()
     return {
         "init": init,
@@ -140,42 +144,129 @@ def run_bench(
         "throughput_ticks_per_s": {
             "no_learn": round(no_learn, 1),
             "learn": round(learn, 1),
-            "learn_untrained": round(untrained, 1),
+            "learn_untrained": None if untrained is None else round(untrained, 1),  # measured apart
         },
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
     }
 
 
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """A figure of the bench result (``path`` into its JSON document) and the most it may be."""
+
+    key: str
+    figure: str
+    path: tuple[str, ...]
+    limit: float
+    unit: str  # "share" (of one core, shown in %), "ms", "µs", "MB" or "" (a count)
+
+    def value(self, result: dict[str, Any]) -> float | None:
+        """The measured figure, or None when the part of the bench that measures it did not run."""
+        node: Any = result
+        for k in self.path:
+            if not isinstance(node, dict) or node.get(k) is None:
+                return None
+            node = node[k]
+        return float(node)
+
+    def show(self, v: float) -> str:
+        if self.unit == "share":
+            return f"{100.0 * v:.1f} %"
+        return f"{v:.2f} ms" if self.unit == "ms" else f"{v:.0f} {self.unit}".rstrip()
+
+
+#: The service's cost, as a wearer's device pays it (docs/method.md §8): the real-time runs learn from
+#: every label the nodes send; the tick without learning is timed back to back.
+_IDLE, _LOADED = ("realtime", "idle"), ("realtime", "loaded")
+TARGETS = (
+    Target("cpu_share_idle", "CPU share of one core, learning, idle", (*_IDLE, "cpu_share"), 0.10, "share"),
+    Target("cpu_share_loaded", "CPU share of one core, learning, other core busy",
+           (*_LOADED, "cpu_share"), 0.10, "share"),
+    Target("tick_p99_learn_idle", "tick p99 with learning, idle", (*_IDLE, "work_p99_ms"), 5.0, "ms"),
+    Target("tick_p99_learn_loaded", "tick p99 with learning, other core busy",
+           (*_LOADED, "work_p99_ms"), 5.0, "ms"),
+    Target("tick_p99_no_learn", "tick p99 without learning", ("stages_us", "tick", "p99"), 1000.0, "µs"),
+    Target("e2e_p99", "end-to-end p99, tick start to a subscriber", (*_IDLE, "e2e_ms", "p99"), 2.0, "ms"),
+    Target("misses_idle", "deadline misses, idle", (*_IDLE, "misses"), 0.0, ""),
+    Target("misses_loaded", "deadline misses, other core busy", (*_LOADED, "misses"), 0.0, ""),
+    Target("peak_rss", "peak RSS", ("peak_rss_mb",), 400.0, "MB"),
+)  # fmt: skip
+
+
+def check_targets(result: dict[str, Any]) -> list[dict[str, Any]]:
+    """Each target with its measured value and whether it passes (``pass`` None: not measured)."""
+    out = []
+    for t in TARGETS:
+        v = t.value(result)
+        out.append(
+            {
+                "key": t.key,
+                "figure": t.figure,
+                "value": v,
+                "limit": t.limit,
+                "target": "≤ " + t.show(t.limit),
+                "pass": None if v is None else v <= t.limit,
+            }
+        )
+    return out
+
+
 def format_table(result: dict[str, Any]) -> str:
-    """The human-readable form of a bench result."""
-    lines = [f"{'stage':<18}{'p50 µs':>10}{'p99 µs':>10}"]
-    for k, v in result["stages_us"].items():
-        lines.append(f"{k:<18}{v['p50']:>10.1f}{v['p99']:>10.1f}")
-    tp = result["throughput_ticks_per_s"]
+    """The human-readable form of a bench result: the targets first, then the figures for information."""
+    lines = [f"{'figure':<54}{'measured':>12}{'target':>12}  pass"]
+    by_key = {t.key: t for t in TARGETS}
+    for row in result.get("targets") or check_targets(result):
+        t = by_key[row["key"]]
+        v = "not run" if row["value"] is None else t.show(row["value"])
+        ok = {True: "pass", False: "FAIL", None: "-"}[row["pass"]]
+        lines.append(f"{row['figure']:<54}{v:>12}{row['target']:>12}  {ok}")
     lines.append(f"started from: {result['init'] or 'nothing (untrained)'}")
-    lines.append(
-        f"throughput: {tp['no_learn']:.0f} ticks/s without learning, {tp['learn']:.0f} with "
-        f"({tp['learn_untrained']:.0f} with learning from an untrained start)"
+    lines.append(f"\n{'stage (back to back)':<22}{'p50 µs':>10}{'p99 µs':>10}")
+    for k, st in result["stages_us"].items():
+        lines.append(f"{k:<22}{st['p50']:>10.1f}{st['p99']:>10.1f}")
+    tp = result["throughput_ticks_per_s"]
+    untrained = (
+        "" if tp["learn_untrained"] is None else f" ({tp['learn_untrained']:.0f} from an untrained start)"
     )
-    lines.append(f"peak RSS: {result['peak_rss_mb']:.1f} MB")
-    for key in ("e2e_ms", "realtime"):
-        if key in result:
-            lines.append(f"{key}: {json.dumps(result[key])}")
+    lines.append(
+        f"throughput: {tp['no_learn']:.0f} ticks/s without learning, {tp['learn']:.0f} with{untrained}"
+    )
+    for name, r in (result.get("realtime") or {}).items():
+        busy = (
+            "" if r["busy_cpu"] is None else f", cpu {r['busy_cpu']} busy {100.0 * r['busy_cpu_share']:.0f} %"
+        )
+        lines += [
+            f"real time, {name}: {r['seconds']:g} s, {r['ticks']} ticks, {r['misses']} misses, tick p50 / p99 "
+            f"{r['work_p50_ms']:.2f} / {r['work_p99_ms']:.2f} ms, {r['labels_used']} labels, "
+            f"{r['learn_steps']} learn steps, {r['int8_swaps']} int8 swaps "
+            f"({r['misses_after_swap']} missed)",
+            f"  CPU {100.0 * r['cpu_share']:.1f} % of one core, the loop's thread "
+            f"{100.0 * r['loop_thread_cpu_share']:.1f} % (on cpu {r['loop_cpu']}){busy}",
+        ]
+        if "e2e_ms" in r:
+            e = r["e2e_ms"]
+            lines.append(f"  end-to-end: p50 {e['p50']} ms, p99 {e['p99']} ms, of {e['samples']} samples")
     return "\n".join(lines)
 
 
 def write_json(result: dict[str, Any], path: str | Path) -> None:
-    Path(path).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    Path(path).write_text(json.dumps(result, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
 
 
-def _busy(stop_at: float, cpu: int | None) -> None:  # pragma: no cover - runs in a child process
+def _busy(stop_at: float, cpu: int | None, spinning: Any) -> None:  # pragma: no cover - a child process
     import os
 
     if cpu is not None:
         os.sched_setaffinity(0, {cpu})
+    spinning.set()
     x = 0
     while time.monotonic() < stop_at:
         x += 1
+
+
+def _cpu_seconds_of(pid: int) -> float:
+    """CPU time another process of this machine has had, from ``/proc/<pid>/schedstat`` (ns on the CPU)."""
+    return int(Path(f"/proc/{pid}/schedstat").read_text().split()[0]) / 1e9
 
 
 @flushed_denormals()
@@ -188,11 +279,18 @@ def run_realtime(
 ) -> dict[str, Any]:
     """The daemon's real 33 Hz loop with learning on simulated nodes and real Zenoh (docs/method.md §8),
     on ``config`` (default: the packaged one), started from the model ``init`` (``policy.init``; empty:
-    untrained).
+    untrained). The nodes send the user's selection with every tick's frames, so the daemon learns as
+    it would from a user who labels all the time.
 
-    ``loaded``: a busy process is pinned to the core the loop is not on. ``probe_samples``: a Zenoh
-    subscriber in another process receives that many mode samples; their age since tick start is
-    the end-to-end latency. Re-quantizations (int8 hot swaps) are counted with the misses on their ticks.
+    ``loaded``: a busy process spins on the core the loop is not on (``busy_cpu``; its measured share
+    ``busy_cpu_share``). ``probe_samples``: a Zenoh subscriber in another process receives that many
+    mode samples; their age since tick start is the end-to-end latency. Re-quantizations (int8 hot
+    swaps) are counted with the misses on their ticks.
+
+    ``cpu_share``: this process's CPU time over the wall time, from the end of the first tick to the end
+    of the run: the loop, the CAN notifier, Zenoh, the checkpoint writer, and the simulated nodes' sender
+    (the bus's stand-in, so the figure errs high); the subscriber and the busy process are other processes.
+    ``loop_thread_cpu_share``: the loop's thread alone.
 
     As on the device, the loop thread has its core to itself (``configure_realtime(isolate=True)``):
     the nodes' sender, the CAN notifier and Zenoh run on the other, with the probe (the motor
@@ -218,10 +316,14 @@ def run_realtime(
     loop_cpu, other_cpu = (cpus[0], cpus[-1]) if len(cpus) > 1 else (cpus[0], None)
     load = None
     if loaded:
-        load = multiprocessing.get_context("spawn").Process(
-            target=_busy, args=(time.monotonic() + seconds + 30.0, other_cpu), daemon=True
+        ctx = multiprocessing.get_context("spawn")
+        spinning = ctx.Event()
+        load = ctx.Process(
+            target=_busy, args=(time.monotonic() + seconds + 90.0, other_cpu, spinning), daemon=True
         )
         load.start()
+        if not spinning.wait(60.0):
+            raise RuntimeError("the busy process did not start within 60 s")
     probe = (
         ProbeProcess(
             rig.endpoint, Keys(rig.config.zenoh.prefix).mode, probe_samples, seconds + 30.0, cpu=other_cpu
@@ -234,8 +336,12 @@ def run_realtime(
         time.sleep(0.5)
     pipe = rig.daemon.pipeline
     swaps = {"n": 0, "missed": 0, "version": pipe.model_version(), "misses": 0}
+    start: dict[str, float] = {}
 
     def on_tick(k: int, t: float, d: Any) -> None:
+        if not start:  # the window of the CPU share opens after the first tick (start-up excluded)
+            start.update(wall=time.monotonic(), process=time.process_time(), thread=time.thread_time())
+            start["busy"] = _cpu_seconds_of(load.pid) if load is not None and load.pid else 0.0
         misses = rig.daemon.loop.stats.misses
         if pipe.model_version() != swaps["version"]:  # a swap happened at the end of this tick's learning
             swaps["n"] += 1
@@ -249,6 +355,10 @@ def run_realtime(
     gc.freeze()
     try:
         timing = rig.run(on_tick=on_tick, loop_cpu=loop_cpu if other_cpu is not None else None)
+        thread_s = time.thread_time() - start["thread"]  # the loop's thread is this one
+        process_s = time.process_time() - start["process"]
+        busy_s = _cpu_seconds_of(load.pid) - start["busy"] if load is not None and load.pid else 0.0
+        wall_s = time.monotonic() - start["wall"]
     finally:
         gc.unfreeze()
         rig.close()
@@ -257,13 +367,23 @@ def run_realtime(
         if load is not None:
             load.terminate()
             load.join(5.0)
+    c = rig.daemon.counters
     out: dict[str, Any] = {
         "seconds": seconds,
         "ticks": int(timing["ticks"]),
         "misses": int(timing["misses"]),
-        "work_p99_ms": timing.get("work_p99_ms"),
-        "work_max_ms": timing.get("work_max_ms"),
-        "learner_updates": pipe.learner_updates(),
+        "work_p50_ms": round(float(timing["work_p50_ms"]), 3),
+        "work_p99_ms": round(float(timing["work_p99_ms"]), 3),
+        "work_max_ms": round(float(timing["work_max_ms"]), 3),
+        "cpu_share": round(process_s / wall_s, 4),
+        "loop_thread_cpu_share": round(thread_s / wall_s, 4),
+        "loop_cpu": loop_cpu if other_cpu is not None else None,
+        "busy_cpu": other_cpu if loaded else None,
+        "busy_cpu_share": round(busy_s / wall_s, 4) if loaded else None,
+        "labels_used": c.labels_used,  # the labels that reached the learner in this run, and
+        "learn_steps": c.learn_steps,  # the steps they made (a label lands in each member's replay)
+        "learn_skipped": c.learn_skipped,  # those left out: too little of the period remained
+        "learner_updates": pipe.learner_updates(),  # the learners' count, the model's own included
         "int8_swaps": swaps["n"],
         "misses_after_swap": swaps["missed"],
     }
@@ -281,23 +401,15 @@ def run_realtime(
 def run_full_bench(
     config: Config | None = None, n: int = 2000, realtime_s: float = 120.0, init: str = PAPER_MODEL
 ) -> dict[str, Any]:
-    """Core stages, then (``realtime_s`` > 0) the end-to-end latency and the real-time runs, each
-    started from the model ``init`` (empty: untrained)."""
+    """Core stages, then (``realtime_s`` > 0) the real-time runs, idle with the end-to-end latency and
+    with the other core busy, each started from the model ``init`` (empty: untrained); then every
+    target beside its figure (``targets``, :func:`check_targets`)."""
     result = run_bench(config, n=n, init=init)
     if realtime_s > 0:
         probes = min(2000, int(realtime_s * 30))
-        idle = run_realtime(realtime_s, loaded=False, probe_samples=probes, init=init, config=config)
-        loaded = run_realtime(realtime_s, loaded=True, init=init, config=config)
-        result["e2e_ms"] = {k: idle["e2e_ms"][k] for k in ("p50", "p99")}
         result["realtime"] = {
-            "seconds": realtime_s,
-            "ticks": idle["ticks"],
-            "misses": idle["misses"],
-            "misses_loaded": loaded["misses"],
-            "ticks_loaded": loaded["ticks"],
-            "int8_swaps": idle["int8_swaps"] + loaded["int8_swaps"],
-            "misses_after_swap": idle["misses_after_swap"] + loaded["misses_after_swap"],
-            "work_p99_ms": {"idle": idle["work_p99_ms"], "loaded": loaded["work_p99_ms"]},
-            "work_max_ms": {"idle": idle["work_max_ms"], "loaded": loaded["work_max_ms"]},
+            "idle": run_realtime(realtime_s, loaded=False, probe_samples=probes, init=init, config=config),
+            "loaded": run_realtime(realtime_s, loaded=True, init=init, config=config),
         }
+    result["targets"] = check_targets(result)
     return result
