@@ -36,6 +36,16 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _report(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from exo_daemon.evaluation.pages import project_readme, write_pages
+
+    root = Path(args.results)
+    pages = [Path(p) for p in args.page] or [p for p in (project_readme(root),) if p is not None]
+    return write_pages(root, pages, check=args.check)
+
+
 def _check_config(args: argparse.Namespace) -> int:
     from exo_daemon.config import ConfigError, digest, load_config
 
@@ -197,6 +207,25 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check-config", help="validate a config file and say what it holds")
     p.add_argument("path", metavar="PATH")
     p.set_defaults(func=_check_config)
+
+    p = sub.add_parser(
+        "report",
+        help="write the results pages from the committed report.json and bench.json files",
+        description="Re-renders every run's report.md under RESULTS from its report.json, and the generated "
+        "blocks (<!-- generated: NAME --> ... <!-- /generated -->) of RESULTS/README.md and of the project's "
+        "README.md.",
+    )
+    p.add_argument("results", metavar="RESULTS", help="the results folder, e.g. docs/results")
+    p.add_argument(
+        "--page",
+        action="append",
+        default=[],
+        metavar="PATH",
+        help="a page to fill besides RESULTS/README.md (default: the README.md beside the pyproject.toml "
+        "above RESULTS)",
+    )
+    p.add_argument("--check", action="store_true", help="write nothing; exit 1 if a page would change")
+    p.set_defaults(func=_report)
 
     from exo_daemon.evaluation.cli import add_eval_parser
     from exo_daemon.training_cli import add_train_parser
