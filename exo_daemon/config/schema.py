@@ -137,18 +137,13 @@ class LearnerConfig:
     """CLEAR-style continual learning (Rolnick et al. 2019): recent + reservoir-replayed samples.
 
     ``requantize_every`` / ``calibration_samples``: the deployed int8 net is rebuilt from the float net
-    every ``requantize_every`` Adam updates, on the last calibration (about 0.6 ms on the deployed
-    ``windowed_latent_gvf`` net), and each rebuild also advances a running recalibration on
-    ``calibration_samples`` replay rows by one step of at most ``pipeline.CALIBRATION_CHUNK`` (256) rows
-    of one pass (about 0.85 ms; 1000 rows take 11 rebuilds), swapped in when it finishes; a one-shot
-    recalibration of 1000 rows took 11-30 ms in one tick (docs/method.md §4). The chunk is no config key:
-    a key here would change the learner digest every shipped model is checked against (exo_daemon/model.py).
-    Measured with the paper's Latent-GVF net on the paper scenario
-    (participant 1, ticks 2000-4000; 2 loaded cores), int8 vs float top-1 agreement: every 100 → 89.7 %, 20 → 94.1 %, 10 → 97.0 %, 5 → 98.4 %, 4 → 98.35 %, 2 → 99.25 %,
-    1 → 99.6 % (same with 512 calibration rows at 2): the gap
-    is staleness, as the net keeps learning. 2 keeps agreement above 98.5 % for about 25 ms of CPU a
-    second (~2.5 % of a core). A smaller calibration set saturates more held-out samples (fresh agreement
-    on held-out ticks: 256 rows 98.4 %, 1000 rows 99.2 %).
+    every ``requantize_every`` Adam updates, on the last calibration, and each rebuild also advances a
+    running recalibration on ``calibration_samples`` replay rows by one step of at most
+    ``pipeline.CALIBRATION_CHUNK`` rows of one pass, swapped in when it finishes (docs/method.md §4). So
+    no tick pays for a whole pass over the rows. Between rebuilds the int8 net lags the float net it was
+    built from; how much that costs for each interval: docs/results/selection.md, "The int8 rebuild
+    interval". The chunk is no config key: a key here would change the learner digest every shipped
+    model is checked against (exo_daemon/model.py).
 
     ``fixed_layers``: when the pipeline starts from a trained model (``policy.init``, ``--init``, the lopo
     ``adapted`` pass), its nets' first ``fixed_layers`` linear layers keep the model's weights and only
