@@ -14,7 +14,7 @@
 #   --uninstall       stop and disable the units, remove them and the venv; --purge also removes
 #                     /etc/exo-daemon and the learned state in /var/lib/exo-daemon
 #
-# Then: systemctl start exo-daemon (docs/deployment.md, README "On the exo computer").
+# Then: systemctl start exo-daemon (docs/deployment.md, "The commands").
 set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 

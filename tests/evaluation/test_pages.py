@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -128,3 +129,26 @@ def test_an_unknown_block_or_a_broken_report_is_refused(
     assert main(["report", str(root), "--page", str(root / "README.md")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "report.json" in err
+
+
+def test_readme_is_short_and_no_heading_is_dated() -> None:
+    assert len((REPO / "README.md").read_text(encoding="utf-8").splitlines()) <= 150
+    dated = re.compile(r"^#+ .*([Rr]ound|20[0-9]{2}-[0-9]{2}-[0-9]{2})")
+    pages_ = [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md"))]
+    assert [
+        f"{p}:{line}"
+        for p in pages_
+        for line in p.read_text(encoding="utf-8").splitlines()
+        if dated.match(line)
+    ] == []
+
+
+def test_relative_links_of_the_pages_exist() -> None:
+    link = re.compile(r"\]\(([^)#:]+)(?:#[^)]*)?\)")
+    missing = [
+        f"{p.relative_to(REPO)}: {target}"
+        for p in [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md"))]
+        for target in link.findall(p.read_text(encoding="utf-8"))
+        if not (p.parent / target).exists()
+    ]
+    assert missing == []
