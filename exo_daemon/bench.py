@@ -203,6 +203,7 @@ def check_targets(result: dict[str, Any]) -> list[dict[str, Any]]:
                 "key": t.key,
                 "figure": t.figure,
                 "value": v,
+                "measured": "not run" if v is None else t.show(v),
                 "limit": t.limit,
                 "target": "≤ " + t.show(t.limit),
                 "pass": None if v is None else v <= t.limit,

@@ -227,46 +227,42 @@ def heldout_block(runs: Sequence[Run], bench: dict[str, Any] | None) -> list[str
     return table(header, rows)
 
 
-#: The README's benchmark rows: (figure, target, the bench.json keys shown, joined by " / ").
-BENCH_ROWS = (
-    ("SKC (p50, µs)", "≤ 150", ("stages_us.skc.p50",)),
-    ("GVF update, 30 GVFs × 15 000 features (p50, µs)", "≤ 250", ("stages_us.gvf_update.p50",)),
-    ("int8 policy, one net / float net (p50, µs)", "≤ 30, below float",
-     ("stages_us.policy_int8.p50", "stages_us.policy_fp32.p50")),
-    ("the int8 decision, every member and their mean (p50 / p99, µs)", "",
+#: Figures shown for information under the targets: (figure, the bench.json keys, joined by " / ").
+BENCH_INFO = (
+    ("SKC / GVF update / one int8 net / float net (p50, µs)",
+     ("stages_us.skc.p50", "stages_us.gvf_update.p50", "stages_us.policy_int8.p50", "stages_us.policy_fp32.p50")),
+    ("the int8 decision, every member and their mean (p50 / p99, µs)",
      ("stages_us.decision_int8.p50", "stages_us.decision_int8.p99")),
-    ("learn step (p50, µs)", "≤ 1000", ("stages_us.learn_step.p50",)),
-    ("tick without learning (p50 / p99, µs)", "p99 ≤ 1000", ("stages_us.tick.p50", "stages_us.tick.p99")),
-    ("tick with learning (p50 / p99, µs)", "p99 ≤ 5000",
+    ("tick with learning, back to back (p50 / p99, µs)",
      ("stages_us.tick_with_learn.p50", "stages_us.tick_with_learn.p99")),
-    ("throughput without / with learning / with learning from an untrained start (ticks/s)", "",
+    ("throughput without / with learning / from an untrained start (ticks/s)",
      ("throughput_ticks_per_s.no_learn", "throughput_ticks_per_s.learn", "throughput_ticks_per_s.learn_untrained")),
-    ("end-to-end, tick start → subscriber in another process (p50 / p99, ms)", "p99 ≤ 2",
-     ("e2e_ms.p50", "e2e_ms.p99")),
-    ("real time with learning, idle: deadline misses / ticks", "0", ("realtime.misses", "realtime.ticks")),
-    ("real time with learning, the other core busy: deadline misses / ticks", "≤ 0.1 %",
-     ("realtime.misses_loaded", "realtime.ticks_loaded")),
-    ("int8 hot swaps / misses on their ticks", "0 misses", ("realtime.int8_swaps", "realtime.misses_after_swap")),
-    ("peak RSS (MB)", "≤ 400", ("peak_rss_mb",)),
+    ("real time, idle: ticks / int8 hot swaps / misses on their ticks",
+     ("realtime.idle.ticks", "realtime.idle.int8_swaps", "realtime.idle.misses_after_swap")),
+    ("real time, other core busy: ticks / that core's measured share",
+     ("realtime.loaded.ticks", "realtime.loaded.busy_cpu_share")),
 )  # fmt: skip
-CPU_TARGET = "≤ 10 % of one core"
 
 
 def bench_block(runs: Sequence[Run], bench: dict[str, Any] | None) -> list[str]:
-    """The benchmark's main figures beside their targets; any key about CPU share gets its own row."""
+    """The bench's own ``targets`` (figure, measured, target, pass), then figures for information."""
     if bench is None:
         return ["No `bench.json` in the results folder."]
+    verdict = {True: "pass", False: "**FAIL**", None: "not run"}
     rows = [
-        [label, " / ".join(_value(_get(bench, k)) for k in keys), target]
-        for label, target, keys in BENCH_ROWS
+        [t["figure"], str(t.get("measured", _value(t.get("value")))), t["target"], verdict[t.get("pass")]]
+        for t in bench.get("targets", [])
+    ]
+    rows += [
+        [label, " / ".join(_value(_get(bench, k)) for k in keys), "", ""]
+        for label, keys in BENCH_INFO
         if any(_get(bench, k) is not None for k in keys)
     ]
-    rows += [[f"`{k}`", _value(v), CPU_TARGET] for k, v in leaves(bench) if "cpu" in k.lower()]
     start = bench.get("init")
     lines = (
         [f"Started from: {f'`{start}`' if start else 'nothing (untrained)'}.", ""] if "init" in bench else []
     )
-    return lines + table(["figure", "measured", "target"], rows)
+    return lines + table(["figure", "measured", "target", "pass"], rows)
 
 
 def bench_all_block(runs: Sequence[Run], bench: dict[str, Any] | None) -> list[str]:

@@ -77,10 +77,15 @@ def _tiny(tmp_path: Path, bench: dict[str, object] | None) -> Path:
     return root
 
 
-def test_bench_keys_are_read_as_they_come(tmp_path: Path) -> None:
+def test_bench_targets_and_keys_are_read_as_they_come(tmp_path: Path) -> None:
     bench = {
         "stages_us": {"skc": {"p50": 61.5, "p99": 90.0}},  # the other stages absent
-        "realtime": {"cpu_share": {"idle": 0.051, "loaded": 0.062}, "misses": 0},
+        "realtime": {"idle": {"ticks": 3961}},
+        "targets": [
+            {"figure": "CPU share", "measured": "5.1 %", "target": "≤ 10.0 %", "pass": True},
+            {"figure": "misses", "value": 3.0, "target": "≤ 0", "pass": False},
+            {"figure": "e2e", "value": None, "target": "≤ 2.00 ms", "pass": None},
+        ],
         "new_key": {"nested": [1, 2]},
     }
     root = _tiny(tmp_path, bench)
@@ -88,11 +93,13 @@ def test_bench_keys_are_read_as_they_come(tmp_path: Path) -> None:
     assert (
         text.startswith("kept\n<!-- generated: bench -->\n") and "\nkept too\n" in text and "old" not in text
     )
-    assert "| SKC (p50, µs) | 61.5 | ≤ 150 |" in text
-    assert "| `realtime.cpu_share.idle` | 0.051 | ≤ 10 % of one core |" in text
-    assert "GVF update" not in text  # a row whose keys are all absent is left out
+    assert "| CPU share | 5.1 % | ≤ 10.0 % | pass |" in text
+    assert "| misses | 3 | ≤ 0 | **FAIL** |" in text
+    assert "| e2e | – | ≤ 2.00 ms | not run |" in text
+    assert "| SKC / GVF update / one int8 net / float net (p50, µs) | 61.5 / – / – / – |  |  |" in text
+    assert "throughput" not in text  # a row whose keys are all absent is left out
     full = "\n".join(pages.bench_all_block([], bench))
-    assert "| `new_key.nested` | [1, 2] |" in full and "| `realtime.misses` | 0 |" in full
+    assert "| `new_key.nested` | [1, 2] |" in full and "| `realtime.idle.ticks` | 3961 |" in full
 
 
 def test_accuracy_table_takes_new_and_missing_keys(tmp_path: Path) -> None:
