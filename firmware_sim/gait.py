@@ -43,6 +43,9 @@ class Tick:
     values: NDArray[np.float64]
     terrain: int
     phase: float  # left-leg stride phase in [0, 1)
+    #: (left, right): that foot's initial contact (phase 0 of its stride, the start of its stance)
+    #: fell in the interval since the previous tick; the ground truth of a foot-contact detector
+    contacts: tuple[bool, bool] = (False, False)
 
 
 def _bump(phase: float, center: float, width: float) -> float:
@@ -131,6 +134,7 @@ def simulate(
     rng = np.random.default_rng([who.seed, seed])
     dt = 1.0 / rate_hz
     phase, speed = 0.0, 0.0
+    struck = (True, False)  # the recording opens on the left foot's contact
     amp = np.ones((2, 4))
     step = 0
     prev = who.profile(scenario.segments[0].terrain)
@@ -147,10 +151,13 @@ def simulate(
             vals[:12] *= np.maximum(0.0, 1.0 + who.emg_noise * noise[:12])
             vals[12:28] = np.maximum(0.0, vals[12:28] + 3.0 * noise[12:28])
             vals[28:] += 0.8 * noise[28:]
-            yield Tick(step, step * dt, vals, index[seg.terrain], phase)
+            yield Tick(step, step * dt, vals, index[seg.terrain], phase, struck)
             step += 1
             cadence = w * cur.cadence + (1.0 - w) * prev.cadence
+            before = phase
             phase += dt * who.stride_hz * cadence * (1.0 + speed)
+            # the right leg runs half a stride behind: its phase 0 is the left's 0.5
+            struck = (phase >= 1.0, before < 0.5 <= phase)
             if phase >= 1.0:
                 phase -= 1.0
                 var = w * cur.variability + (1.0 - w) * prev.variability

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from exo_daemon.config import Config, ConfigError, digest, load_config, packaged_config
-from exo_daemon.model import ModelError
+from exo_daemon.model import Model, ModelError
 from exo_daemon.policy.nets import deployed_net
 
 from . import sources, variant
@@ -80,6 +80,20 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--init", metavar="MODEL", help="frozen: the model to decide with (packaged:NAME or a path)"
+    )
+    p.add_argument(
+        "--allow-in-sample",
+        action="store_true",
+        help="frozen: score participants the --init model was trained on (refused otherwise); the report "
+        "then says in-sample",
+    )
+    p.add_argument(
+        "--development",
+        nargs="+",
+        metavar="ID",
+        default=[],
+        help="held-out protocols: the participants used for any choice (method, parameters, model); the "
+        "report's headline gives the mean over the others beside the mean over all",
     )
     p.add_argument(
         "--lopo-pool",
@@ -272,9 +286,10 @@ def rebuild(out: Path, baselines: dict[str, Any] | None = None) -> int:
     return 0
 
 
-def rebuild_heldout(out: Path) -> int:
+def rebuild_heldout(out: Path, development: list[str] | None = None) -> int:
     """Re-render a held-out run's report from ``out/participants/*.json`` (runs of several invocations,
-    e.g. participants added later, merge here; ``meta.rebuilt_from`` lists the files)."""
+    e.g. participants added later, merge here; ``meta.rebuilt_from`` lists the files). ``development``:
+    the development participants, if given (else the report's own)."""
     import json
 
     from .heldout import build_heldout_report, render_heldout_markdown
@@ -301,8 +316,9 @@ def rebuild_heldout(out: Path) -> int:
     meta["report_commit"] = _git_commit()
     deployed = old.get("deployed_net", "windowed_latent_gvf" if "windowed_latent_gvf" in nets else nets[0])
     report = build_heldout_report(
-        protocol.pop(), results, old.get("dataset", ""), old.get("terrains", []), nets, deployed, meta
-    )
+        protocol.pop(), results, old.get("dataset", ""), old.get("terrains", []), nets, deployed, meta,
+        development or old.get("development", []), old.get("in_sample", []),
+    )  # fmt: skip
     (out / "report.json").write_text(to_json(report), encoding="utf-8")
     (out / "report.md").write_text(render_heldout_markdown(report), encoding="utf-8")
     print(f"rebuilt {out / 'report.json'} and report.md from {len(files)} participant files")
@@ -315,7 +331,7 @@ def run_eval(args: argparse.Namespace) -> int:
         print("exo-daemon eval: --add-baselines goes with --rebuild --protocol prequential", file=sys.stderr)
         return 2
     if args.rebuild and args.protocol != "prequential":
-        return rebuild_heldout(Path(args.out))
+        return rebuild_heldout(Path(args.out), args.development)
     if args.rebuild and args.add_baselines:
         try:
             added = add_baselines(Path(args.out), args)
@@ -396,18 +412,53 @@ def run_eval(args: argparse.Namespace) -> int:
     return 1 if failures else 0
 
 
+def _print_changes(report: dict[str, Any]) -> None:
+    """The deployed net's change figures and headline, one line each."""
+    e = report["nets"][report["deployed_net"]]
+    for part in ("heldout", "gate"):
+        t = e[part].get("transitions")
+        if t:
+            print(f"{report['deployed_net'] + ' ' + ('votes' if part == 'heldout' else 'gate'):>28}: "
+                  f"latency {t['latency_s_median']['mean']:.2f} s, by 2nd contact "
+                  f"{100 * t['by_second_contact']['mean']:.1f} %, within 0.5 s {100 * t['within_0_5_s']['mean']:.1f} %, "
+                  f"never reached {100 * t['never_reached']['mean']:.1f} %, false switches/min steady "
+                  f"{t['false_switches_per_min_steady']['mean']:.2f}, at changes "
+                  f"{t['false_switches_per_min_transition']['mean']:.2f}")  # fmt: skip
+    hl = report["headline"]
+    print(f"headline accuracy: {100 * hl['accuracy']['never_used']:.1f} % over never-used "
+          f"{hl['never_used']}, {100 * hl['accuracy']['all']:.1f} % over all"
+          + (f" (in-sample: {report['in_sample']})" if report["in_sample"] else ""))  # fmt: skip
+
+
 HELDOUT_DEFAULT_NETS = ("control", "input_gvf", "latent_gvf", "windowed_latent_gvf")
 
 
-def _frozen_nets(args: argparse.Namespace, config: Config, nets: list[str]) -> list[str]:
+def _frozen_nets(
+    args: argparse.Namespace, config: Config, nets: list[str], pids: list[str]
+) -> tuple[list[str], list[str]]:
     """The nets ``--protocol frozen`` decides with: ``--nets`` if given, else every net the ``--init``
-    model holds; the model is read and checked against ``config`` here, before any data are loaded."""
+    model holds; the model is read and checked against ``config`` here, before any data are loaded.
+    Also the participants of ``pids`` the model was trained on (its header's ``participants``, of the
+    same dataset): refused unless ``--allow-in-sample``."""
     from exo_daemon.model import check_compatible, load_model
 
     if not args.init:
         raise sources.SourceError("--protocol frozen needs --init MODEL")
     model = load_model(args.init)
     check_compatible(model, config)
+    trained = {str(p) for p in model.header.get("participants", [])}
+    same_data = model.trained_on in ("", args.dataset)
+    in_sample = [p for p in pids if p in trained] if same_data else []
+    if in_sample and not args.allow_in_sample:
+        raise sources.SourceError(
+            f"--protocol frozen: model {model.path} was trained on participant"
+            f"{'s' if len(in_sample) > 1 else ''} {', '.join(in_sample)}: not held out "
+            "(--allow-in-sample scores them, marked in-sample)"
+        )
+    return _model_nets(args, model, nets), in_sample
+
+
+def _model_nets(args: argparse.Namespace, model: Model, nets: list[str]) -> list[str]:
     held = [n for n in model.header.get("nets", []) if n in ALL_NETS]
     if args.nets == ",".join(ALL_NETS):  # not given
         if not held:
@@ -443,9 +494,10 @@ def _run_heldout(
         print(f"exo-daemon eval: --protocol {args.protocol} runs one pipeline; drop {variant.VARIANT_NETS}",
               file=sys.stderr)  # fmt: skip
         return 2
+    in_sample: list[str] = []
     if args.protocol == "frozen":
         try:
-            nets = _frozen_nets(args, config, nets)
+            nets, in_sample = _frozen_nets(args, config, nets, pids)
         except (sources.SourceError, ModelError) as err:
             print(f"exo-daemon eval: {err}", file=sys.stderr)
             return 2
@@ -474,7 +526,10 @@ def _run_heldout(
         "code_commit": commit,
         "wall_s": round(time.monotonic() - started, 1),
     }  # fmt: skip
-    report = build_heldout_report(args.protocol, results, args.dataset, config.terrains, nets, deployed, meta)
+    report = build_heldout_report(
+        args.protocol, results, args.dataset, config.terrains, nets, deployed, meta,
+        args.development, in_sample,
+    )  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.json").write_text(to_json(report), encoding="utf-8")
     (out / "report.md").write_text(render_heldout_markdown(report), encoding="utf-8")
@@ -488,5 +543,6 @@ def _run_heldout(
               f"{100 * e['balanced_accuracy']['mean']:.1f} %, steady state {100 * e['steady_state_accuracy']['mean']:.1f} %)")  # fmt: skip
     if not report["baselines"]:
         print(NO_BASELINES.get(args.protocol, "no baselines in this run"))
+    _print_changes(report)
     print(f"wrote {out / 'report.json'} and {out / 'report.md'} in {meta['wall_s']} s")
     return 1 if failures else 0

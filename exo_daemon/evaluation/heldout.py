@@ -34,7 +34,7 @@ from exo_daemon.config import Config, to_mapping
 from exo_daemon.config.loader import from_mapping
 from exo_daemon.training import SensedRecording, sense_participant
 
-from . import protocols, sources, stats
+from . import protocols, sources, stats, transitions
 from .executor import run_tasks, write_participant
 from .report import to_json
 from .runner import with_seed
@@ -202,13 +202,20 @@ GATE_FIELDS = ("accuracy", "balanced_accuracy", "transition_latency_s_median", "
 
 def build_heldout_report(
     protocol: str, results: Sequence[dict[str, Any]], dataset: str, terrains: Sequence[str],
-    nets: Sequence[str], deployed: str, meta: dict[str, Any],
+    nets: Sequence[str], deployed: str, meta: dict[str, Any], development: Sequence[str] = (),
+    in_sample: Sequence[str] = (),
 ) -> dict[str, Any]:  # fmt: skip
-    """The report of a held-out run (see the module docstring for what it holds)."""
+    """The report of a held-out run (see the module docstring for what it holds).
+
+    ``development``: the participants used for any choice (of the method, its parameters, a model); every
+    summary then also holds ``mean_never_used``, over the others, and ``headline`` gives both means for
+    the deployed net. ``in_sample``: frozen participants the model was trained on (scored on request).
+    """
     report: dict[str, Any] = {
         "protocol": protocol, "dataset": dataset, "terrains": list(terrains), "deployed_net": deployed,
         "participants": sorted({str(r["participant"]) for r in results}),
         "seeds": sorted({int(r["seed"]) for r in results}), "nets": {}, "baselines": {}, "meta": meta,
+        "development": sorted(set(development)), "in_sample": sorted(set(in_sample)),
     }  # fmt: skip
     for net in nets:
         entry: dict[str, Any] = {}
@@ -226,6 +233,12 @@ def build_heldout_report(
                 entry[gate] = {
                     f: _summary(_by_participant(results, "nets", net, gate, f))["mean"] for f in GATE_FIELDS
                 }
+        for part in ("heldout", "adapted", "gate", "adapted_gate"):
+            if any("transitions" in r["nets"][net].get(part, {}) for r in results):
+                entry[part]["transitions"] = {
+                    f: _summary(_by_participant(results, "nets", net, part, "transitions", f))
+                    for f in transitions.FIELDS
+                }
         entry["int8_agreement"] = _summary(_by_participant(results, "nets", net, "int8_agreement"))["mean"]
         report["nets"][net] = entry
     for base in sorted({b for r in results for b in r.get("baselines", {})}):
@@ -233,7 +246,37 @@ def build_heldout_report(
             f: _summary(_by_participant(results, "baselines", base, f)) for f in SCORE_FIELDS
         }
     report["stats"] = paired_stats(report, nets, deployed)
+    _mark_never_used(report, set(report["development"]))
+    report["headline"] = headline(report)
     return report
+
+
+def _mark_never_used(node: Any, development: set[str]) -> None:
+    """Beside every summary's ``mean``, ``mean_never_used``: over the participants not in ``development``."""
+    if isinstance(node, dict):
+        per = node.get("per_participant")
+        if isinstance(per, dict) and "mean" in node:
+            v = np.array([x for p, x in per.items() if p not in development], dtype=np.float64)
+            ok = v[np.isfinite(v)]
+            node["mean_never_used"] = float(ok.mean()) if ok.size else float("nan")
+            node["n_never_used"] = int(sum(p not in development for p in per))
+        for child in node.values():
+            _mark_never_used(child, development)
+    elif isinstance(node, list):
+        for child in node:
+            _mark_never_used(child, development)
+
+
+def headline(report: dict[str, Any]) -> dict[str, Any]:
+    """The deployed net's held-out accuracy and balanced accuracy: over all participants and over the
+    never-used ones (those not in ``report["development"]``)."""
+    h = report["nets"].get(report["deployed_net"], {}).get("heldout", {})
+    never = [p for p in report["participants"] if p not in report["development"]]
+    out: dict[str, Any] = {"net": report["deployed_net"], "never_used": never}
+    for f in ("accuracy", "balanced_accuracy"):
+        s = h.get(f, {})
+        out[f] = {"all": s.get("mean", float("nan")), "never_used": s.get("mean_never_used", float("nan"))}
+    return out
 
 
 def paired_stats(report: dict[str, Any], nets: Sequence[str], deployed: str) -> dict[str, Any]:
@@ -290,6 +333,103 @@ def _agreement(v: float | None) -> str:
     return f"{100 * v:.2f}" if v is not None and np.isfinite(v) else "— (not measured online)"
 
 
+def headline_lines(report: dict[str, Any]) -> list[str]:
+    """The deployed net's held-out means over the never-used participants beside those over all, which
+    participants were development, and an in-sample warning (frozen, on request)."""
+    hl = report.get("headline")
+    if not hl:
+        return []
+    dev = report.get("development", [])
+    never = hl["never_used"]
+    acc, bal = hl["accuracy"], hl["balanced_accuracy"]
+
+    def pct(v: float) -> str:
+        return f"{100 * v:.1f} %" if np.isfinite(v) else "—"
+
+    lines = [
+        "",
+        f"**Headline** (`{hl['net']}`, held out): accuracy {pct(acc['never_used'])} over the "
+        f"{len(never)} participant{'s' if len(never) != 1 else ''} never used for any choice "
+        f"({', '.join(never) or 'none'}), {pct(acc['all'])} over all {len(report['participants'])}; "
+        f"balanced accuracy {pct(bal['never_used'])} and {pct(bal['all'])}. Development participants "
+        f"(used for a choice of method, parameters or model): {', '.join(dev) or 'none declared'}.",
+    ]
+    if report.get("in_sample"):
+        lines += [
+            "",
+            f"**In-sample**: the model was trained on {', '.join(report['in_sample'])}; their scores are "
+            "not held out (`--allow-in-sample`).",
+        ]
+    return lines
+
+
+def _num(s: dict[str, Any] | None, fmt: str = ".2f", scale: float = 1.0) -> str:
+    m = (s or {}).get("mean", float("nan"))
+    return f"{scale * m:{fmt}}" if np.isfinite(m) else "—"
+
+
+def transitions_table(report: dict[str, Any]) -> list[str]:
+    """Per net, its raw int8 votes and its gate at the terrain changes (:mod:`.transitions`)."""
+    rows = []
+    for net, e in report["nets"].items():
+        for part, what in (("heldout", "votes"), ("gate", "gate")):
+            t = e.get(part, {}).get("transitions")
+            if not t:
+                continue
+            n = int(np.nansum(list(t["n_changes"]["per_participant"].values())))
+            rows.append(
+                f"| {net} {what} | {n} | {_num(t['latency_s_median'])} | "
+                f"{_num(t['contacts_before_median'], '.1f')} | {_num(t['by_second_contact'], '.1f', 100)} | "
+                f"{_num(t['within_0_5_s'], '.1f', 100)} | {_num(t['never_reached'], '.1f', 100)} | "
+                f"{_num(t['false_switches_per_min_steady'])} | {_num(t['false_switches_per_min_transition'])} |"
+            )
+    if not rows:
+        return []
+    return [
+        "",
+        f"Terrain changes whose new label lasts ≥ {transitions.MIN_NEW_LABEL_S:g} s (mean over "
+        "participants; latency from the label change; contacts: foot contacts on the new terrain before "
+        "it was decided, by the causal detector of docs/method.md §11, — where the montage has no contact "
+        "signal; changes into a mode without steps are timed in seconds only). False switches per "
+        f"minute of steady state, and of the ticks within {transitions.STEADY_STATE_S:g} s of a change:",
+        "",
+        "| row | changes | latency s (median) | contacts before (median) | by 2nd contact % | "
+        f"within {transitions.WITHIN_S:g} s % | never reached % | false switches / min steady | "
+        "false switches / min at changes |",
+        "|---|---|---|---|---|---|---|---|---|",
+        *rows,
+    ]
+
+
+def adapted_table(report: dict[str, Any]) -> list[str]:
+    """``adapted``: test-then-train from the lopo model with every tick labelled, so not held out."""
+    rows = []
+    for net, e in report["nets"].items():
+        a, g = e.get("adapted"), e.get("adapted_gate")
+        if not a:
+            continue
+        gt = (g or {}).get("transitions", {})
+        rows.append(
+            f"| {net} | {_pct(a['accuracy'])} | {_pct(a['balanced_accuracy'])} | "
+            f"{_mean_pct(a.get('steady_state_accuracy'))} | {_mean_pct(a.get('transition_accuracy'))} | "
+            f"{_mean_pct({'mean': (g or {}).get('accuracy', float('nan'))})} | "
+            f"{_num(gt.get('by_second_contact'), '.1f', 100)} | {_num(gt.get('false_switches_per_min_steady'))} |"
+        )
+    if not rows:
+        return []
+    return [
+        "",
+        "Adapted (not held out): the held-out participant's recording run test-then-train from the lopo "
+        "model, every tick labelled before the net learns on it; each decision comes before learning on "
+        "its tick, but the net has learned this participant's earlier labels.",
+        "",
+        "| adapted | accuracy % | balanced accuracy % | steady-state % | transitions % | gate accuracy % | "
+        "gate by 2nd contact % | gate false switches / min steady |",
+        "|---|---|---|---|---|---|---|---|",
+        *rows,
+    ]
+
+
 def render_heldout_markdown(report: dict[str, Any]) -> str:
     """report.md of a held-out run: nets beside the baselines, gate figures, paired statistics."""
     proto, deployed = report["protocol"], report["deployed_net"]
@@ -300,28 +440,30 @@ def render_heldout_markdown(report: dict[str, Any]) -> str:
         f"`{deployed}`. Every score is on ticks the scored model did not learn from "
         "(mean ± sd across participants, seeds averaged first; int8 votes). Steady state: the ticks at "
         f"least {protocols.STEADY_STATE_S:g} s from every label change; transitions: the others.",
+        *headline_lines(report),
         "",
-        "| row | accuracy % | balanced accuracy % | steady-state % | transitions % | adapted accuracy % | "
+        "| row | accuracy % | balanced accuracy % | steady-state % | transitions % | "
         "gate accuracy % | gate latency s (median) | false switches / min | int8 = float % |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for net, e in report["nets"].items():
         h, g = e["heldout"], e["gate"]
-        ad = _pct(e["adapted"]["accuracy"]) if "adapted" in e else "—"
         name = f"**{net}** (deployed)" if net == deployed else net
         lines.append(
             f"| {name} | {_pct(h['accuracy'])} | {_pct(h['balanced_accuracy'])} | "
-            f"{_mean_pct(h.get('steady_state_accuracy'))} | {_mean_pct(h.get('transition_accuracy'))} | {ad} | "
+            f"{_mean_pct(h.get('steady_state_accuracy'))} | {_mean_pct(h.get('transition_accuracy'))} | "
             f"{100 * g['accuracy']:.1f} | {g['transition_latency_s_median']:.2f} | "
             f"{g['false_switches_per_min']:.2f} | {_agreement(e['int8_agreement'])} |"
         )
     for base, e in report["baselines"].items():
         lines.append(
             f"| baseline: {base} | {_pct(e['accuracy'])} | {_pct(e['balanced_accuracy'])} | "
-            f"{_mean_pct(e.get('steady_state_accuracy'))} | {_mean_pct(e.get('transition_accuracy'))} | | | | | |"
+            f"{_mean_pct(e.get('steady_state_accuracy'))} | {_mean_pct(e.get('transition_accuracy'))} | | | | |"
         )
     if not report["baselines"]:
         lines += ["", NO_BASELINES.get(proto, "No baselines in this run.")]
+    lines += transitions_table(report)
+    lines += adapted_table(report)
     st = report["stats"]
     lines += [
         "",

@@ -43,9 +43,9 @@ from exo_daemon.training import SensedRecording, train
 from . import metrics
 from .gating import gate_modes
 from .sources import TickSource, stream_labels
+from .transitions import STEADY_STATE_S, recording_contacts, stepless_indices, transition_metrics
 
 LDA_WINDOW = 10  # ticks: ~300 ms at 33 Hz, the standard analysis window
-STEADY_STATE_S = 1.0  # a tick this close to a label change is a transition tick (docs/method.md §6)
 IntArray = NDArray[np.int64]
 
 
@@ -95,9 +95,11 @@ def scores(
 
 
 def gate_scores(
-    probs: NDArray[np.float32], labels: IntArray, config: Config, mask: NDArray[np.bool_] | None = None
-) -> dict[str, Any]:
-    """The confidence gate run over ``probs`` on a virtual clock: accuracy, latency, false switches."""
+    probs: NDArray[np.float32], labels: IntArray, config: Config, mask: NDArray[np.bool_] | None = None,
+    contacts: NDArray[np.bool_] | None = None,
+) -> dict[str, Any]:  # fmt: skip
+    """The confidence gate run over ``probs`` on a virtual clock: accuracy, latency, false switches, and
+    the change figures (:func:`.transitions.transition_metrics`, ``contacts`` per tick or None)."""
     rate = config.loop.rate_hz
     modes = gate_modes(probs, rate, config.decision, safe_mode_index(config))
     y = labels if mask is None else np.where(mask, labels, metrics.UNLABELED)
@@ -107,7 +109,17 @@ def gate_scores(
         "transition_latency_s_median": metrics.median_transition_latency_s(modes, y, rate),
         "transitions_reached": metrics.transitions_reached(modes, y),
         "false_switches_per_min": metrics.false_switches_per_min(modes, y, rate),
+        "transitions": changes_of(modes, labels, config, contacts, mask),
     }
+
+
+def changes_of(
+    modes: IntArray, labels: IntArray, config: Config, contacts: NDArray[np.bool_] | None,
+    mask: NDArray[np.bool_] | None = None,
+) -> dict[str, Any]:  # fmt: skip
+    """:func:`.transitions.transition_metrics` of ``modes`` under ``config``'s rate and terrains."""
+    stepless = stepless_indices(config.terrains)
+    return transition_metrics(modes, labels, config.loop.rate_hz, contacts, stepless, mask)
 
 
 def lda_votes(
@@ -212,12 +224,15 @@ def net_entry(
     config: Config,
     mask: NDArray[np.bool_] | None = None,
     fp32: IntArray | None = None,
+    contacts: NDArray[np.bool_] | None = None,
 ) -> dict[str, Any]:
+    """One net's held-out scores: its raw int8 votes and its gate, each with the change figures."""
     votes = probs.argmax(axis=1).astype(np.int64)
     entry: dict[str, Any] = {
         "heldout": scores(votes, labels, len(config.terrains), mask, config.loop.rate_hz),
-        "gate": gate_scores(probs, labels, config, mask),
+        "gate": gate_scores(probs, labels, config, mask, contacts),
     }
+    entry["heldout"]["transitions"] = changes_of(votes, labels, config, contacts, mask)
     if fp32 is not None:
         keep = (labels >= 0) if mask is None else (mask & (labels >= 0))
         entry["int8_agreement"] = metrics.agreement(votes[keep], fp32[keep])
@@ -246,13 +261,15 @@ def run_lopo(
     t0 = clock()
     y, k, rate = test.labels, len(config.terrains), config.loop.rate_hz
     probs, fp32 = frozen_decisions(pipe, test)
+    contacts = recording_contacts(config, test.states)
     out: dict[str, Any] = {
         "participant": test.participant,
         "seed": seed,
         "protocol": "lopo",
         "n_steps": int(y.size),
+        "n_contacts": None if contacts is None else int(contacts.sum()),
     }
-    out["nets"] = {n: net_entry(probs[n], y, config, fp32=fp32[n]) for n in nets}
+    out["nets"] = {n: net_entry(probs[n], y, config, fp32=fp32[n], contacts=contacts) for n in nets}
     timing["decide"] = clock() - t0
     t0 = clock()
     if adapted is not None:  # the deployed net only: a test-then-train pass per net would triple the time
@@ -260,8 +277,10 @@ def run_lopo(
         again.start_from(start_arrays(pipe.state_arrays()))
         live = prequential_probs(again, adapted)[pipe.deployed]
         entry = out["nets"][pipe.deployed]
-        entry["adapted"] = scores(live.argmax(axis=1).astype(np.int64), y, k, rate_hz=rate)
-        entry["adapted_gate"] = gate_scores(live, y, config)
+        votes = live.argmax(axis=1).astype(np.int64)
+        entry["adapted"] = scores(votes, y, k, rate_hz=rate)
+        entry["adapted"]["transitions"] = changes_of(votes, y, config, contacts)
+        entry["adapted_gate"] = gate_scores(live, y, config, contacts=contacts)
         timing["adapted"] = clock() - t0
     t0 = clock()
     if baselines:
@@ -287,14 +306,16 @@ def run_split(config: Config, ticks: TickSource, nets: Sequence[str], seed: int)
     test_mask = ~learn
     probs = prequential_probs(pipe, ticks, learn)
     k, rate = len(config.terrains), config.loop.rate_hz
+    rec = _states(config, ticks)
+    contacts = recording_contacts(config, rec)
     out: dict[str, Any] = {
         "participant": ticks.participant,
         "seed": seed,
         "protocol": "split",
         "n_steps": int(labels.size),
+        "n_contacts": None if contacts is None else int(contacts.sum()),
     }
-    out["nets"] = {n: net_entry(probs[n], labels, config, test_mask) for n in nets}
-    rec = _states(config, ticks)
+    out["nets"] = {n: net_entry(probs[n], labels, config, test_mask, contacts=contacts) for n in nets}
     train_lab = np.where(learn, labels, -1)
     out["baselines"] = {
         "majority": scores(majority_votes([train_lab], labels.size), labels, k, test_mask, rate),
@@ -320,12 +341,14 @@ def run_frozen(config: Config, model: Model, rec: SensedRecording, nets: Sequenc
     pipe = Pipeline(config, nets=tuple(nets))
     apply_model(pipe, model)
     probs, fp32 = frozen_decisions(pipe, rec)
+    contacts = recording_contacts(config, rec.states)
     out: dict[str, Any] = {
         "participant": rec.participant,
         "seed": 0,
         "protocol": "frozen",
         "n_steps": int(rec.labels.size),
+        "n_contacts": None if contacts is None else int(contacts.sum()),
     }
-    out["nets"] = {n: net_entry(probs[n], rec.labels, config, fp32=fp32[n]) for n in nets}
+    out["nets"] = {n: net_entry(probs[n], rec.labels, config, fp32=fp32[n], contacts=contacts) for n in nets}
     out["baselines"] = {}
     return out
