@@ -6,8 +6,9 @@ of that run on which the mode equals the new label (never reached: not within th
 is ``(k − t) / rate``; its gait-event latency is the number of foot contacts (any foot, the causal
 :mod:`exo_daemon.features.contacts` detector) on ticks ``t … k − 1``: the contacts made on the new
 terrain before the controller decided it. Decided by the second contact means at most one such
-contact. A change into a mode without steps (:data:`STEPLESS_MODES`), or a montage with no contact
-signal, has seconds only.
+contact. A change into a mode without steps (:data:`STEPLESS_MODES`), a montage with no contact
+signal, or a new run in which the detector found no contact at all (it cannot see these steps: the
+count would be a flattering zero) has seconds only.
 """
 
 from __future__ import annotations
@@ -96,9 +97,8 @@ def transition_metrics(
     for t, end in scored_changes(y, rate_hz, mask):
         hit = np.flatnonzero(m[t:end] == y[t])
         k = t + int(hit[0]) if hit.size else None
-        steps = c is not None and int(y[t]) not in stepless
         before: float | None = None
-        if steps and c is not None:
+        if c is not None and int(y[t]) not in stepless and c[t:end].any():
             before = float(np.count_nonzero(c[t:k])) if k is not None else math.nan
         changes.append({
             "tick": t, "from": int(y[t - 1]), "to": int(y[t]),

@@ -12,8 +12,9 @@ Per foot, the first source the montage has, in this order:
   descent count).
 - **inertial** (``gyro_<l|r><f|s>_*``, ``acc_<l|r><f|s>_*``: foot, else shank; gyroscope before
   accelerometer): the motion magnitude (``|ω|``, or ``| |a| − 1 g |``) must first exceed the swing level
-  for :data:`MIN_SWING_S`; the contact is the first tick it falls to the stance level. This is the foot
-  (or shank) coming to rest after the swing, a tick or two after the heel strike itself.
+  for :data:`MIN_SWING_S`; the contact is the tick on which it has stayed at the stance level for
+  :data:`MIN_REST_S` (a magnitude passing through the stance level mid-swing is not a rest). This is the
+  foot (or shank) coming to rest after the swing, a few ticks after the heel strike itself.
 
 A foot's contacts are at least :data:`MIN_STRIDE_S` apart (one per stride). A montage with neither
 source has no detector (:meth:`ContactDetector.from_montage` returns ``None``). A missing (NaN) value
@@ -37,8 +38,10 @@ INSOLE_ON = 0.025
 INSOLE_OFF = 0.0125
 #: A foot must be off the ground (or swinging) this long before a new contact counts.
 MIN_SWING_S = 0.06
+#: Inertial: the stance level must hold this long (the tick it is reached counts).
+MIN_REST_S = 0.06
 #: Two contacts of one foot are at least this far apart.
-MIN_STRIDE_S = 0.4
+MIN_STRIDE_S = 0.45
 #: Inertial levels, (swing, stance), in deg/s for a gyroscope and g for an accelerometer, per segment.
 INERTIAL_LEVELS: dict[tuple[str, str], tuple[float, float]] = {
     ("gyroscope", "f"): (200.0, 60.0),
@@ -123,6 +126,7 @@ class ContactDetector:
         self.sources = tuple(sources)
         self._min_swing = max(1, round(MIN_SWING_S * rate_hz))
         self._min_stride = max(1, round(MIN_STRIDE_S * rate_hz))
+        self._min_rest = max(1, round(MIN_REST_S * rate_hz))
         self.reset()
 
     @staticmethod
@@ -134,6 +138,7 @@ class ContactDetector:
     def reset(self) -> None:
         n = len(self.sources)
         self._swing = [0] * n  # consecutive ticks off the ground / swinging
+        self._rest = [0] * n  # consecutive ticks at the stance level (inertial)
         self._armed = [False] * n  # a swing long enough has happened since the last contact
         self._since = [self._min_stride] * n  # ticks since the foot's last contact
 
@@ -150,7 +155,11 @@ class ContactDetector:
             self._swing[i] = self._swing[i] + 1 if swinging else 0
             if self._swing[i] >= self._min_swing:
                 self._armed[i] = True
-            landed = x > src.on if src.kind == "insole" else x < src.off
+            if src.kind == "insole":
+                landed = x > src.on
+            else:
+                self._rest[i] = self._rest[i] + 1 if x < src.off else 0
+                landed = self._rest[i] >= self._min_rest
             hit = self._armed[i] and landed and self._since[i] >= self._min_stride
             if hit:
                 self._armed[i], self._since[i] = False, 0

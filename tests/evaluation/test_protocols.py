@@ -133,7 +133,7 @@ def test_a_report_from_results_without_steady_state_renders_a_dash() -> None:
     assert report["nets"]["n"]["heldout"]["accuracy"]["mean"] == pytest.approx(0.85)
     assert np.isnan(report["nets"]["n"]["heldout"]["steady_state_accuracy"]["mean"])
     md = render_heldout_markdown(report)
-    assert "| **n** (deployed) | 85.0 ± 7.1 | 85.0 ± 7.1 | — | — | — |" in md
+    assert "| **n** (deployed) | 85.0 ± 7.1 | 85.0 ± 7.1 | — | — | 50.0 |" in md
     assert "| baseline: lda | 85.0 ± 7.1 | 85.0 ± 7.1 | — | — |" in md
     assert "| 0.50 | — (not measured online) |" in md  # split keeps no float votes: no int8 = float
     assert "nan" not in md
