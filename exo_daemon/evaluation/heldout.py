@@ -387,10 +387,10 @@ def transitions_table(report: dict[str, Any]) -> list[str]:
         return []
     return [
         "",
-        f"Terrain changes whose new label lasts ≥ {transitions.MIN_NEW_LABEL_S:g} s (mean over "
-        "participants; latency from the label change; contacts: foot contacts on the new terrain before "
-        "it was decided, by the causal detector of docs/method.md §11, — where the montage has no contact "
-        "signal; changes into a mode without steps are timed in seconds only). False switches per "
+        f"Terrain changes whose new label lasts ≥ {transitions.MIN_NEW_LABEL_S:g} s, mean over "
+        "participants. Latency from the label change; contacts: the foot contacts on the new terrain "
+        "before it was decided (the causal detector of docs/method.md §11; a change into a mode without "
+        "steps, or a montage without a contact signal, is timed in seconds only). False switches per "
         f"minute of steady state, and of the ticks within {transitions.STEADY_STATE_S:g} s of a change:",
         "",
         "| row | changes | latency s (median) | contacts before (median) | by 2nd contact % | "
