@@ -7,8 +7,9 @@ is ``(k − t) / rate``; its gait-event latency is the number of foot contacts (
 :mod:`exo_daemon.features.contacts` detector) on ticks ``t … k − 1``: the contacts made on the new
 terrain before the controller decided it. Decided by the second contact means at most one such
 contact. A change into a mode without steps (:data:`STEPLESS_MODES`), a montage with no contact
-signal, or a new run in which the detector found no contact at all (it cannot see these steps: the
-count would be a flattering zero) has seconds only.
+signal, or a new run in which the detector found fewer than :data:`MIN_CONTACT_RATE_HZ` contacts a
+second (it is not seeing these steps, as in running at 33 Hz from an inertial sensor: the count would
+flatter) has seconds only.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ from . import metrics
 MIN_NEW_LABEL_S = 1.0
 WITHIN_S = 0.5  # the share of changes decided within this many seconds
 BY_CONTACT = 2  # ... and by this foot contact on the new terrain
+#: Both feet together make about two contacts a second in walking; below this the detector is blind.
+MIN_CONTACT_RATE_HZ = 0.75
 STEADY_STATE_S = 1.0  # a tick this close to a label change is a transition tick (docs/method.md §6)
 #: Terrain names with no steps: a change into one is timed in seconds only.
 STEPLESS_MODES = frozenset({"standing", "sitting", "sitting_down", "standing_up"})
@@ -98,7 +101,8 @@ def transition_metrics(
         hit = np.flatnonzero(m[t:end] == y[t])
         k = t + int(hit[0]) if hit.size else None
         before: float | None = None
-        if c is not None and int(y[t]) not in stepless and c[t:end].any():
+        seen = c is not None and np.count_nonzero(c[t:end]) >= MIN_CONTACT_RATE_HZ * (end - t) / rate_hz
+        if c is not None and int(y[t]) not in stepless and seen:
             before = float(np.count_nonzero(c[t:k])) if k is not None else math.nan
         changes.append({
             "tick": t, "from": int(y[t - 1]), "to": int(y[t]),

@@ -42,7 +42,7 @@ def test_decided_by_the_second_contact_and_never_reached() -> None:
     m = y.copy()
     m[30:33] = 0  # decided at 33, one contact (31) before: by the second contact
     m[60:] = 1  # 2 is never reached
-    c = _contacts(y.size, [31, 33, 62, 70])
+    c = _contacts(y.size, [31, 33, 45, 62, 70, 80])
     t = tr.transition_metrics(m, y, RATE, c)
     assert t["changes"][0]["contacts_before"] == 1.0
     assert math.isnan(t["changes"][1]["latency_s"]) and math.isnan(t["changes"][1]["contacts_before"])
@@ -54,7 +54,7 @@ def test_decided_by_the_second_contact_and_never_reached() -> None:
 def test_short_labels_stepless_modes_and_no_detector() -> None:
     y = np.array([0] * 30 + [1] * 5 + [0] * 30 + [3] * 30)  # 0→1 lasts 0.5 s: not scored
     m = y.copy()
-    c = _contacts(y.size, [40, 70, 80])
+    c = _contacts(y.size, [40, 50, 60, 70, 80])
     t = tr.transition_metrics(m, y, RATE, c, stepless=frozenset({3}))
     assert [ch["tick"] for ch in t["changes"]] == [35, 65]  # 1→0 and 0→3
     assert t["changes"][0]["contacts_before"] == 0.0 and t["changes"][1]["contacts_before"] is None
@@ -62,9 +62,9 @@ def test_short_labels_stepless_modes_and_no_detector() -> None:
     none = tr.transition_metrics(m, y, RATE, None)
     assert all(ch["contacts_before"] is None for ch in none["changes"])
     assert math.isnan(none["by_second_contact"]) and none["within_0_5_s"] == 1.0
-    # a new run in which the detector saw no contact at all is timed in seconds only
-    blind = tr.transition_metrics(m, y, RATE, _contacts(y.size, [5]))
-    assert all(ch["contacts_before"] is None for ch in blind["changes"])
+    # a new run in which the detector saw fewer than 0.75 contacts a second is timed in seconds only
+    blind = tr.transition_metrics(m, y, RATE, _contacts(y.size, [5, 40, 50, 70]))
+    assert [ch["contacts_before"] for ch in blind["changes"]] == [None, None]  # 2 in 3 s; 0→3 stepless
 
 
 def test_unlabelled_ticks_and_the_mask() -> None:
@@ -98,7 +98,7 @@ def _reference_contacts_before(m: np.ndarray, y: np.ndarray, c: np.ndarray, need
         end = t
         while end < y.size and y[end] == y[t]:
             end += 1
-        if end - t < need or not c[t:end].any():
+        if end - t < need or sum(c[t:end]) < 0.75 * (end - t) / RATE:
             continue
         k = next((i for i in range(t, end) if m[i] == y[t]), None)
         out.append(math.nan if k is None else float(sum(c[t:k])))
