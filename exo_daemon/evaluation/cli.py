@@ -414,19 +414,25 @@ def run_eval(args: argparse.Namespace) -> int:
 
 def _print_changes(report: dict[str, Any]) -> None:
     """The deployed net's change figures and headline, one line each."""
+
+    def pct(v: float) -> str:
+        return f"{100 * v:.1f} %" if np.isfinite(v) else "—"
+
+    def num(v: float, unit: str = "") -> str:
+        return f"{v:.2f}{unit}" if np.isfinite(v) else "—"
+
     e = report["nets"][report["deployed_net"]]
     for part in ("heldout", "gate"):
-        t = e[part].get("transitions")
+        t = {k: v["mean"] for k, v in e[part].get("transitions", {}).items()}
         if t:
             print(f"{report['deployed_net'] + ' ' + ('votes' if part == 'heldout' else 'gate'):>28}: "
-                  f"latency {t['latency_s_median']['mean']:.2f} s, by 2nd contact "
-                  f"{100 * t['by_second_contact']['mean']:.1f} %, within 0.5 s {100 * t['within_0_5_s']['mean']:.1f} %, "
-                  f"never reached {100 * t['never_reached']['mean']:.1f} %, false switches/min steady "
-                  f"{t['false_switches_per_min_steady']['mean']:.2f}, at changes "
-                  f"{t['false_switches_per_min_transition']['mean']:.2f}")  # fmt: skip
+                  f"latency {num(t['latency_s_median'], ' s')}, by 2nd contact {pct(t['by_second_contact'])}, "
+                  f"within 0.5 s {pct(t['within_0_5_s'])}, never reached {pct(t['never_reached'])}, false "
+                  f"switches/min steady {num(t['false_switches_per_min_steady'])}, at changes "
+                  f"{num(t['false_switches_per_min_transition'])}")  # fmt: skip
     hl = report["headline"]
-    print(f"headline accuracy: {100 * hl['accuracy']['never_used']:.1f} % over never-used "
-          f"{hl['never_used']}, {100 * hl['accuracy']['all']:.1f} % over all"
+    print(f"headline accuracy: {pct(hl['accuracy']['never_used'])} over never-used {hl['never_used']}, "
+          f"{pct(hl['accuracy']['all'])} over all"
           + (f" (in-sample: {report['in_sample']})" if report["in_sample"] else ""))  # fmt: skip
 
 
@@ -450,10 +456,11 @@ def _frozen_nets(
     same_data = model.trained_on in ("", args.dataset)
     in_sample = [p for p in pids if p in trained] if same_data else []
     if in_sample and not args.allow_in_sample:
+        many = len(in_sample) > 1
         raise sources.SourceError(
-            f"--protocol frozen: model {model.path} was trained on participant"
-            f"{'s' if len(in_sample) > 1 else ''} {', '.join(in_sample)}: not held out "
-            "(--allow-in-sample scores them, marked in-sample)"
+            f"--protocol frozen: model {model.path} was trained on participant{'s' if many else ''} "
+            f"{', '.join(in_sample)}: not held out (--allow-in-sample scores {'them' if many else 'it'}, "
+            "marked in-sample)"
         )
     return _model_nets(args, model, nets), in_sample
 

@@ -209,7 +209,8 @@ def build_heldout_report(
 
     ``development``: the participants used for any choice (of the method, its parameters, a model); every
     summary then also holds ``mean_never_used``, over the others, and ``headline`` gives both means for
-    the deployed net. ``in_sample``: frozen participants the model was trained on (scored on request).
+    the deployed net. ``in_sample``: frozen participants the model was trained on (scored on request);
+    they count as used.
     """
     report: dict[str, Any] = {
         "protocol": protocol, "dataset": dataset, "terrains": list(terrains), "deployed_net": deployed,
@@ -246,7 +247,7 @@ def build_heldout_report(
             f: _summary(_by_participant(results, "baselines", base, f)) for f in SCORE_FIELDS
         }
     report["stats"] = paired_stats(report, nets, deployed)
-    _mark_never_used(report, set(report["development"]))
+    _mark_never_used(report, set(report["development"]) | set(report["in_sample"]))
     report["headline"] = headline(report)
     return report
 
@@ -269,9 +270,10 @@ def _mark_never_used(node: Any, development: set[str]) -> None:
 
 def headline(report: dict[str, Any]) -> dict[str, Any]:
     """The deployed net's held-out accuracy and balanced accuracy: over all participants and over the
-    never-used ones (those not in ``report["development"]``)."""
+    never-used ones (neither in ``report["development"]`` nor in-sample)."""
     h = report["nets"].get(report["deployed_net"], {}).get("heldout", {})
-    never = [p for p in report["participants"] if p not in report["development"]]
+    used = set(report["development"]) | set(report.get("in_sample", []))
+    never = [p for p in report["participants"] if p not in used]
     out: dict[str, Any] = {"net": report["deployed_net"], "never_used": never}
     for f in ("accuracy", "balanced_accuracy"):
         s = h.get(f, {})
@@ -348,7 +350,7 @@ def headline_lines(report: dict[str, Any]) -> list[str]:
 
     lines = [
         "",
-        f"**Headline** (`{hl['net']}`, held out): accuracy {pct(acc['never_used'])} over the "
+        f"**Headline** (`{hl['net']}`{', in-sample' if report.get('in_sample') else ', held out'}): accuracy {pct(acc['never_used'])} over the "
         f"{len(never)} participant{'s' if len(never) != 1 else ''} never used for any choice "
         f"({', '.join(never) or 'none'}), {pct(acc['all'])} over all {len(report['participants'])}; "
         f"balanced accuracy {pct(bal['never_used'])} and {pct(bal['all'])}. Development participants "

@@ -91,7 +91,7 @@ def test_frozen_refuses_the_models_own_participants(
                  "--out", str(out)]) == 0  # fmt: skip
     report = json.loads((out / "report.json").read_text())
     assert report["in_sample"] == ["12"] and report["development"] == ["03"]
-    assert report["headline"]["never_used"] == ["12"]
+    assert report["headline"]["never_used"] == []  # 03 is development, 12 was trained on
     assert "**In-sample**: the model was trained on 12" in (out / "report.md").read_text()
     t = report["nets"]["windowed_latent_gvf"]["gate"]["transitions"]
     assert set(t["by_second_contact"]["per_participant"]) == {"03", "12"}
