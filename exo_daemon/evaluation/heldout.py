@@ -16,7 +16,10 @@ Each task writes ``participants/<id>_seed<k>.json``. The report holds, per net, 
 first), ``gate`` figures, the baselines on the same ticks, and paired statistics across participants:
 Friedman across the nets, then Wilcoxon signed-rank with Holm correction and paired bootstrap 95 %
 intervals on the pre-declared pairs (the deployed net against every other net and both LDA rows), plus
-the paper's Kruskal-Wallis across its three nets, labelled "as the paper".
+the paper's Kruskal-Wallis across its three nets, labelled "as the paper". Each net's raw votes and gate
+also carry the change figures (:mod:`.transitions`, a table of their own), and the report its
+``development`` participants, every summary's ``mean_never_used`` and a ``headline`` with both means.
+``adapted`` (every tick labelled, not held out) is rendered in its own table.
 """
 
 from __future__ import annotations

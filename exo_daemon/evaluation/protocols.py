@@ -17,7 +17,8 @@ starting state, and every fold, net and seed decides from the same arrays.
 Beside the nets, on the same ticks and the same training data: the majority class, the field's
 standard (windowed time-domain features over 300 ms and shrinkage LDA, scikit-learn), and the same LDA
 on the deployed net's own windows (``lda_net_windows``, a stronger linear reference). Each net's int8
-votes are scored raw and after the daemon's confidence gate (:func:`.gating.gate_modes`).
+votes are scored raw and after the daemon's confidence gate (:func:`.gating.gate_modes`), each with
+its figures at the terrain changes, in seconds and in foot contacts (:mod:`.transitions`).
 
 Under ``prequential`` (the paper's protocol, :mod:`.runner`) the label-only rows are causal too: the
 majority of the labels given so far and the label 1 s earlier (:func:`prequential_baselines`).
