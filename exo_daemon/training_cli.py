@@ -18,37 +18,33 @@ import time
 from pathlib import Path
 from typing import Any
 
+from exo_daemon.cli_options import (
+    add_executor_options,
+    add_recording_options,
+    data_folder,
+    dataset_config,
+    git_commit,
+    participants,
+)
 from exo_daemon.config import ConfigError, to_mapping
-from exo_daemon.daemon.rt import flushed_denormals
+from exo_daemon.datasets.errors import SourceError
+from exo_daemon.runtime import flushed_denormals
 
 MODEL_SUFFIX = ".safetensors"
 
 
 def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register the ``train`` subcommand."""
-    from exo_daemon.evaluation import cli as eval_cli
-    from exo_daemon.evaluation import sources
-    from exo_daemon.evaluation.cli import DEFAULT_HUGADB
-
     p: argparse.ArgumentParser = subparsers.add_parser(
         "train",
         help="train a model (GVFs and policy nets) offline on labelled participants",
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
-    p.add_argument("--dataset", required=True, choices=sources.DATASETS)
-    p.add_argument("--data", metavar="DIR", help=f"dataset folder (hugadb default: {DEFAULT_HUGADB})")
+    add_recording_options(p)
     p.add_argument("--out", metavar="MODEL", required=True, help=f"the model file to write ({MODEL_SUFFIX})")
-    p.add_argument("--montage", choices=eval_cli.MONTAGES, help=eval_cli.MONTAGE_HELP)
-    p.add_argument("--config", metavar="PATH", help="a config file instead of the dataset's packaged one")
-    p.add_argument("--participants", nargs="+", metavar="ID", help="participant ids (default: all)")
     p.add_argument("--nets", help="comma-separated nets to train (default: the config's policy.net)")
-    p.add_argument("--scenario", default=sources.DEFAULT_SCENARIO, help="firmware_sim scenario (synthetic)")
-    p.add_argument("--max-steps", type=int, metavar="N", help="at most N ticks per participant")
     p.add_argument("--seed", type=int, default=0, help="offset of the policy's random seeds (default 0)")
-    p.add_argument(
-        "--jobs", type=int, default=2, help="worker processes for the label-free stages (default 2)"
-    )
-    p.add_argument("--scheduler", metavar="ADDRESS", help="a Dask distributed scheduler instead of --jobs")
+    add_executor_options(p, "worker processes for the label-free stages")
     p.set_defaults(func=run_train)
     return p
 
@@ -56,8 +52,6 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
 @flushed_denormals()
 def run_train(args: argparse.Namespace) -> int:
     """Train and write the model the arguments describe."""
-    from exo_daemon.evaluation import cli as eval_cli
-    from exo_daemon.evaluation import sources
     from exo_daemon.evaluation.executor import run_tasks
     from exo_daemon.evaluation.heldout import HeldoutTask, sense_task
     from exo_daemon.evaluation.runner import with_seed
@@ -67,21 +61,19 @@ def run_train(args: argparse.Namespace) -> int:
     from exo_daemon.training import train
 
     try:
-        data = args.data or (eval_cli.DEFAULT_HUGADB if args.dataset == "hugadb" else "")
-        if args.dataset != "synthetic" and not data:
-            raise sources.SourceError(f"--dataset {args.dataset} needs --data DIR")
+        data = data_folder(args)
         if args.jobs < 1:
-            raise sources.SourceError("--jobs must be >= 1")
-        config = eval_cli._config(args)
+            raise SourceError("--jobs must be >= 1")
+        config = dataset_config(args)
         nets = [n.strip() for n in (args.nets or config.policy.net).split(",") if n.strip()]
         bad = [n for n in nets if n not in NET_KINDS]
         if bad:
-            raise sources.SourceError(f"--nets: unknown {bad}; allowed: {', '.join(NET_KINDS)}")
+            raise SourceError(f"--nets: unknown {bad}; allowed: {', '.join(NET_KINDS)}")
         deployed = deployed_net(nets, config.policy.net)
         nets = [deployed, *(n for n in nets if n != deployed)]
         config = dataclasses.replace(config, policy=dataclasses.replace(config.policy, net=deployed))  # type: ignore[arg-type]
-        pids = eval_cli._participants(args, data)
-    except (sources.SourceError, ConfigError) as err:
+        pids = participants(args, data)
+    except (SourceError, ConfigError) as err:
         print(f"exo-daemon train: {err}", file=sys.stderr)
         return 2
     started = time.monotonic()
@@ -123,7 +115,7 @@ def run_train(args: argparse.Namespace) -> int:
         "fit": dataclasses.asdict(opts),
         "optimizer_steps": steps,
         "seed": args.seed,
-        "code_commit": eval_cli._git_commit(),
+        "code_commit": git_commit(),
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     out = save_model(Path(args.out), pipe, info)

@@ -20,7 +20,7 @@ from types import ModuleType
 
 import pytest
 
-from exo_daemon.devtools.vm import IN_VM_ENV, vcan0_usable
+from tools.vm import IN_VM_ENV, vcan0_usable
 
 IN_VM = os.environ.get(IN_VM_ENV) == "1"
 IN_CI = os.environ.get("CI", "").lower() == "true"

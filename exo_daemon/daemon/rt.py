@@ -3,8 +3,8 @@
 docs/method.md §8: ``SCHED_FIFO`` fails with EPERM on kernels with RT group scheduling (or without
 CAP_SYS_NICE / RLIMIT_RTPRIO), so every step is optional and degrades with one log line, never an
 exception. ``gc.freeze()`` after start-up moves the long-lived objects out of the collector's reach so
-its pauses stay short (docs/method.md §8, allocation and the garbage collector). :func:`single_threaded_math`
-gives torch and every BLAS library one thread; :func:`flushed_denormals` flushes subnormal floats to zero.
+its pauses stay short (docs/method.md §8, allocation and the garbage collector). The numerical set-up
+shared with training and evaluation (one BLAS thread, subnormals flushed) lives in :mod:`exo_daemon.runtime`.
 
 Affinity and scheduling policy are per thread on Linux: both apply to the calling thread, and threads it
 starts later inherit them. ``isolate=True`` (call it from the loop thread once the CAN notifier, the Zenoh
@@ -15,16 +15,16 @@ particular then puts the mode on the wire while the loop goes on to learn (end-t
 
 from __future__ import annotations
 
-import contextlib
 import errno
 import gc
 import logging
 import os
 import threading
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 
-import numpy as np
+from exo_daemon.runtime import denormals_flushed as denormals_flushed
+from exo_daemon.runtime import flushed_denormals as flushed_denormals
+from exo_daemon.runtime import single_threaded_math as single_threaded_math
 
 log = logging.getLogger(__name__)
 
@@ -110,45 +110,6 @@ def configure_realtime(
     for msg in messages:
         log.warning("real-time set-up degraded: %s", msg)
     return RealtimeResult(affinity=affinity, fifo_priority=priority, messages=tuple(messages), others=others)
-
-
-def single_threaded_math() -> None:
-    """One thread for torch's intra-op pool and for every BLAS/OpenMP pool loaded now (threadpoolctl).
-
-    The loop's matrices are small, so worker threads buy nothing; worse, OpenBLAS workers keep
-    spinning after a call on the other core, where the CAN notifier and Zenoh run. Measured there: a
-    NumPy matmul after publishing delayed the mode sample by up to 6 ms; with one thread, under 1 ms.
-    Call it after the numerical modules are imported (their BLAS libraries must be loaded).
-    """
-    import torch
-    from threadpoolctl import threadpool_limits
-
-    torch.set_num_threads(1)
-    threadpool_limits(limits=1)
-
-
-def denormals_flushed() -> bool:
-    """Whether the calling thread flushes subnormal float results to zero (a float32 probe)."""
-    return bool(np.multiply(np.float32(2e-38), np.float32(0.25)) == 0.0)
-
-
-@contextlib.contextmanager
-def flushed_denormals() -> Iterator[bool]:
-    """Flush subnormal floats to zero (x86 FTZ/DAZ, ``torch.set_flush_denormal``) in the calling thread.
-
-    A float32 below 1.18e-38 costs x86 a microcode assist on every operation that makes or reads it.
-    Adam's moments decay by β an update wherever a weight goes unused; before the GVF traces were cut at
-    machine epsilon, the TOTD weight update ran about half its time on such values (docs/method.md §8). Results differ only where a value would have been below 1.18e-38. Yields False
-    where the CPU has no such mode. The previous mode is restored on exit; usable as a decorator.
-    """
-    import torch
-
-    before = denormals_flushed()
-    on = bool(torch.set_flush_denormal(True))
-    try:
-        yield on
-    finally:
-        torch.set_flush_denormal(before)
 
 
 M_ARENA_MAX = -8  # glibc mallopt parameter (malloc.h)

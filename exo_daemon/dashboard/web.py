@@ -1,6 +1,6 @@
 """``exo-dashboard --web``: the dashboard as a live web page, for the people walking beside the exo.
 
-One process: a Zenoh subscriber (the terminal dashboard's :class:`~exo_daemon.dashboard.DashboardClient`,
+One process: a Zenoh subscriber (the terminal dashboard's :class:`~exo_daemon.dashboard.client.DashboardClient`,
 the same session options) keeps the latest of every output and a short history; an ASGI app (Starlette
 under uvicorn) serves one page and pushes updates to each browser over a WebSocket.
 
@@ -48,7 +48,7 @@ from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from ..zenoh_link import protocol as P
 from ..zenoh_link.publisher import publisher_matched
-from . import DashboardClient
+from .client import DashboardClient
 
 STATIC = Path(__file__).with_name("static")
 PUSH_PERIOD_S = 0.1  # at most 10 updates a second to each browser

@@ -26,8 +26,8 @@ from numpy.typing import NDArray
 
 from exo_daemon.config import Config, ConfigError, load_config
 from exo_daemon.config.loader import read_yaml
-from exo_daemon.evaluation.sources import SourceError
 
+from .errors import SourceError
 from .resample import resample_file, resample_ratio
 
 MONTAGE_FILE = "montage.yaml"

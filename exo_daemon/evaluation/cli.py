@@ -16,7 +16,6 @@ Exit status: 0 all participants ran, 1 some failed (the report covers the rest),
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -25,7 +24,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from exo_daemon.config import Config, ConfigError, digest, load_config, packaged_config
+from exo_daemon.cli_options import (
+    add_executor_options,
+    add_recording_options,
+    data_folder,
+    dataset_config,
+    git_commit,
+    participants,
+)
+from exo_daemon.config import Config, ConfigError, digest
 from exo_daemon.model import ModelError
 from exo_daemon.policy.nets import deployed_net
 
@@ -33,9 +40,6 @@ from . import sources, variant
 
 PROTOCOLS = ("prequential", "split", "lopo", "frozen")  # --protocol: one function each in .protocols
 ALL_NETS = ("control", "input_gvf", "latent_gvf", *variant.VARIANT_NETS, "windowed_latent_gvf")
-DEFAULT_HUGADB = "../shared/data/hugadb"
-MONTAGES = ("full", "acc_emg")
-MONTAGE_HELP = "HuGaDB montage (--dataset hugadb, or logs recorded from HuGaDB; default full)"
 
 
 def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -45,11 +49,8 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="evaluate the policy nets on participants (paper's Table 1, figures, statistics)",
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
-    p.add_argument("--dataset", required=True, choices=sources.DATASETS)
-    p.add_argument("--data", metavar="DIR", help=f"dataset folder (hugadb default: {DEFAULT_HUGADB})")
+    add_recording_options(p)
     p.add_argument("--out", metavar="DIR", required=True, help="where the report and figures go")
-    p.add_argument("--montage", choices=MONTAGES, help=MONTAGE_HELP)
-    p.add_argument("--participants", nargs="+", metavar="ID", help="participant ids (default: all)")
     p.add_argument(
         "--nets",
         default=",".join(ALL_NETS),
@@ -58,19 +59,10 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
         "nets the --init model holds)",
     )
     p.add_argument("--seeds", type=int, default=1, help="repetitions with different seeds (default 1)")
-    p.add_argument("--jobs", type=int, default=2, help="parallel worker processes (default 2)")
-    p.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
-        help="send the tasks to this Dask distributed scheduler (tcp://host:port) instead of local "
-        "worker processes (--jobs)",
-    )
-    p.add_argument("--config", metavar="PATH", help="a config file instead of the dataset's packaged one")
+    add_executor_options(p, "parallel worker processes")
     p.add_argument(
         "--variant-config", metavar="PATH", help="overlay for the multiscale_gvf net (default: packaged)"
     )
-    p.add_argument("--scenario", default=sources.DEFAULT_SCENARIO, help="firmware_sim scenario (synthetic)")
-    p.add_argument("--max-steps", type=int, metavar="N", help="stream at most N ticks per participant")
     p.add_argument(
         "--protocol",
         choices=PROTOCOLS,
@@ -103,58 +95,12 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def _config(args: argparse.Namespace) -> Config:
-    if args.montage and args.dataset in ("synthetic", "csv"):
-        raise sources.SourceError(
-            f"--montage is HuGaDB's (hugadb, logs); --dataset {args.dataset} has its own montage "
-            + ("(the folder's montage.yaml, docs/datasets.md)" if args.dataset == "csv" else "(the paper's)")
-        )
-    if args.config:
-        return load_config(args.config)
-    if args.dataset == "csv":  # the folder's own montage.yaml (docs/datasets.md)
-        from exo_daemon.datasets.csv_recordings import load_montage
-
-        return load_montage(args.data or "")
-    if args.dataset == "hugadb" or (args.dataset == "logs" and args.montage):
-        return packaged_config(f"hugadb_{args.montage or 'full'}")
-    return packaged_config("default")
-
-
-def _git(*args: str) -> str | None:
-    try:
-        res = subprocess.run(
-            ["git", *args], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=10
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return res.stdout.strip() if res.returncode == 0 else None
-
-
-def _git_commit() -> str | None:
-    """The commit of the checkout this package runs from (reports say which code made them), if any;
-    suffixed ``+modified`` when the code (``exo_daemon/``, ``firmware_sim/``) differs from it."""
-    commit = _git("rev-parse", "HEAD")
-    if not commit:
-        return None
-    changed = _git("status", "--porcelain", "--untracked-files=no", "--", ":/exo_daemon", ":/firmware_sim")
-    return commit + ("+modified" if changed else "")
-
-
 def _nets(text: str) -> list[str]:
     nets = [n.strip() for n in text.split(",") if n.strip()]
     bad = [n for n in nets if n not in ALL_NETS]
     if bad or not nets:
         raise sources.SourceError(f"--nets: unknown {bad or text!r}; allowed: {', '.join(ALL_NETS)}")
     return list(dict.fromkeys(nets))
-
-
-def _participants(args: argparse.Namespace, data: str) -> list[str]:
-    requested = [p for item in args.participants or () for p in item.split(",") if p]
-    if args.dataset == "synthetic" and requested:
-        if not all(p.isdigit() for p in requested):
-            raise sources.SourceError(f"synthetic participant ids are numbers; got {requested}")
-        return requested
-    return sources.check_participants(requested, sources.list_participants(args.dataset, data))
 
 
 def add_baselines(out: Path, args: argparse.Namespace) -> dict[str, Any]:
@@ -176,7 +122,7 @@ def add_baselines(out: Path, args: argparse.Namespace) -> dict[str, Any]:
         meta = json.loads((out / "report.json").read_text(encoding="utf-8"))["meta"]
     except (OSError, ValueError, KeyError) as err:
         raise sources.SourceError(f"cannot read {out / 'report.json'}: {err}") from None
-    config = _config(args)
+    config = dataset_config(args)
     config_digest = digest(config)
     same_config = config_digest == meta.get("config_digest")
     if args.dataset == "synthetic" and meta.get("scenario") not in (None, args.scenario):
@@ -208,7 +154,7 @@ def add_baselines(out: Path, args: argparse.Namespace) -> dict[str, Any]:
         "label counts against each net's prequential confusion matrix"
     )
     return {
-        "code_commit": _git_commit(),
+        "code_commit": git_commit(),
         "command": "exo-daemon eval --rebuild --add-baselines",
         "note": f"computed after the nets' run from the same label streams ({check}); the nets were not re-run",
     }
@@ -259,7 +205,7 @@ def rebuild(out: Path, baselines: dict[str, Any] | None = None) -> int:
     if not results:
         print(f"exo-daemon eval --rebuild: no participants/*.json in {out}", file=sys.stderr)
         return 2
-    meta["report_commit"] = _git_commit()
+    meta["report_commit"] = git_commit()
     if baselines is not None:
         meta["baselines_added_by"] = baselines
     report = build_report(results, dataset, terrains, nets, meta)
@@ -298,7 +244,7 @@ def rebuild_heldout(out: Path) -> int:
         return 2
     meta = dict(old.get("meta", {}))
     meta["rebuilt_from"] = [f.name for f in files]
-    meta["report_commit"] = _git_commit()
+    meta["report_commit"] = git_commit()
     deployed = old.get("deployed_net", "windowed_latent_gvf" if "windowed_latent_gvf" in nets else nets[0])
     report = build_heldout_report(
         protocol.pop(), results, old.get("dataset", ""), old.get("terrains", []), nets, deployed, meta
@@ -328,12 +274,10 @@ def run_eval(args: argparse.Namespace) -> int:
     try:
         if args.seeds < 1 or args.jobs < 1 or (args.max_steps is not None and args.max_steps < 2):
             raise sources.SourceError("--seeds and --jobs must be >= 1, --max-steps >= 2")
-        data = args.data or (DEFAULT_HUGADB if args.dataset == "hugadb" else "")
-        if args.dataset != "synthetic" and not data:
-            raise sources.SourceError(f"--dataset {args.dataset} needs --data DIR")
-        config = _config(args)
+        data = data_folder(args)
+        config = dataset_config(args)
         nets = _nets(args.nets)
-        pids = _participants(args, data)
+        pids = participants(args, data)
         var_config = None
         if any(n in variant.VARIANT_NETS for n in nets):
             var_config = variant.variant_config(config, variant.overlay(args.variant_config))
@@ -360,7 +304,7 @@ def run_eval(args: argparse.Namespace) -> int:
         args.scenario,
         var_config,
     )
-    started, commit = time.monotonic(), _git_commit()  # the code as it streams, not as it ends
+    started, commit = time.monotonic(), git_commit()  # the code as it streams, not as it ends
     results, failures = run_all(tasks, min(args.jobs, len(tasks)), args.scheduler)
     for key, why in failures.items():
         print(f"exo-daemon eval: participant {key} failed: {why}", file=sys.stderr)
@@ -459,7 +403,7 @@ def _run_heldout(
         args.protocol, config, args.dataset, data, pids, nets, args.seeds, out, args.max_steps,
         args.montage or "full", args.scenario, args.init or "", args.lopo_pool,
     )  # fmt: skip
-    started, commit = time.monotonic(), _git_commit()
+    started, commit = time.monotonic(), git_commit()
     results, failures, stage_wall = run_heldout(tasks, min(args.jobs, len(tasks)), args.scheduler)
     for key, why in failures.items():
         print(f"exo-daemon eval: participant {key} failed: {why}", file=sys.stderr)

@@ -27,7 +27,7 @@ from typing import Any, TypeVar
 
 from tqdm import tqdm
 
-from exo_daemon.daemon.rt import flushed_denormals
+from exo_daemon.runtime import flushed_denormals
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -47,7 +47,7 @@ def _init_worker(shared: Any) -> None:
 
 
 def _run_task(fn: Callable[[Any, Any], Any], task: Any, shared: Any) -> Any:
-    """One task as the daemon's loop computes: subnormals flushed (:func:`~exo_daemon.daemon.rt.flushed_denormals`)."""
+    """One task as the daemon's loop computes: subnormals flushed (:func:`~exo_daemon.runtime.flushed_denormals`)."""
     with flushed_denormals():
         return fn(task, shared)
 

@@ -17,6 +17,7 @@ from exo_daemon.canbus.dbc import load_database, packaged_dbc_path
 from exo_daemon.canbus.ingest import IngestCore
 from exo_daemon.canbus.replay import lockstep, read_log
 from exo_daemon.config import Config
+from exo_daemon.datasets.errors import SourceError
 from exo_daemon.sample_set import SampleSet
 
 
@@ -46,8 +47,6 @@ def _database_path(config: Config) -> str:
 
 def log_ticks(path: str | Path, pid: str, config: Config, max_steps: int | None = None) -> LogTicks:
     """Read ``path`` (any python-can log format) into ticks at ``config.loop.rate_hz``."""
-    from .sources import SourceError
-
     try:
         core = IngestCore(config, load_database(_database_path(config)))
         ticks = lockstep(read_log(path), core, config.loop.rate_hz)

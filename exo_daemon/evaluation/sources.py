@@ -17,16 +17,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from exo_daemon.config import Config
+from exo_daemon.datasets.errors import SourceError as SourceError  # the readers' error, named here too
 from exo_daemon.sample_set import SampleSet
 
 DATASETS = ("synthetic", "hugadb", "logs", "csv")
 SYNTHETIC_PARTICIPANTS = tuple(f"{i:02d}" for i in range(1, 11))  # the paper's ten
 DEFAULT_SCENARIO = "paper"  # ~15k ticks, all 7 terrains with transitions (firmware_sim/scenarios)
 LOG_SUFFIXES = (".blf", ".asc", ".csv", ".log")
-
-
-class SourceError(ValueError):
-    """A dataset, participant or recording that cannot be read; the message names it."""
 
 
 class TickSource(Protocol):

@@ -147,7 +147,12 @@ def read_rows(paths: Sequence[Path]) -> list[dict[str, Any]]:
 
 
 def run_matrix(out: Path) -> list[Path]:
-    """Run the fault-matrix tests (host, then the vcan cases in the VM if needed); the row files."""
+    """Run the fault-matrix tests (host, then the vcan cases in the VM if needed); the row files.
+
+    Needs a checkout: the tests and the VM runner (``tools/vm.py``) are not installed with the package.
+    """
+    if not (REPO / "tools" / "vm.py").is_file():
+        raise SystemExit(f"running the fault matrix needs a checkout (tests/, tools/vm.py); none at {REPO}")
     out.mkdir(parents=True, exist_ok=True)
     host = out / MATRIX_NAME
     host.unlink(missing_ok=True)
@@ -155,7 +160,8 @@ def run_matrix(out: Path) -> list[Path]:
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/reliability"]
     subprocess.run(cmd, cwd=REPO, env=env, check=False)
     files = [host]
-    from exo_daemon.devtools.vm import find_vcan_test_files, run_vcan_tests_in_vm, vcan0_usable
+    sys.path.insert(0, str(REPO))  # the VM runner is a developer tool of the checkout, not installed
+    from tools.vm import find_vcan_test_files, run_vcan_tests_in_vm, vcan0_usable
 
     vcan = find_vcan_test_files(REPO / "tests" / "reliability")
     if vcan and not vcan0_usable():

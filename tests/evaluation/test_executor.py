@@ -12,8 +12,8 @@ import yaml
 
 from exo_daemon.cli import main
 from exo_daemon.config import config_from_dict, to_mapping
-from exo_daemon.daemon.rt import denormals_flushed
 from exo_daemon.evaluation.executor import run_tasks
+from exo_daemon.runtime import denormals_flushed
 
 SMALL = {"skc": {"prototypes": 300, "active": [30, 10]}, "learner": {"requantize_every": 50}}
 

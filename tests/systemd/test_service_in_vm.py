@@ -1,5 +1,5 @@
 """The service under a real systemd: a VM whose PID 1 is systemd, the project installed by
-scripts/install-service.sh, the whole daemon on vcan0 (exo_daemon/devtools/systemd_vm.py boots it,
+scripts/install-service.sh, the whole daemon on vcan0 (tools/systemd_vm.py boots it,
 tests/systemd/vm_driver.py runs inside; docs/deployment.md).
 
 One VM boot checks, in order: READY only once vcan0 exists (the unit waits, activating, with the
@@ -20,8 +20,8 @@ from pathlib import Path
 
 import pytest
 
-from exo_daemon.devtools.systemd_vm import run_driver_in_vm
-from exo_daemon.devtools.vm import VmError
+from tools.systemd_vm import run_driver_in_vm
+from tools.vm import VmError
 
 # In the default run; `-m systemd_vm` selects it alone, `-m "not systemd_vm"` leaves it out.
 pytestmark = pytest.mark.systemd_vm

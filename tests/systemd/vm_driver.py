@@ -1,4 +1,4 @@
-"""Runs inside the systemd VM as root (exo_daemon.devtools.systemd_vm): the service for real.
+"""Runs inside the systemd VM as root (tools.systemd_vm): the service for real.
 
 Steps, each recorded in /exo-results/results.json (the host test asserts on it):
 1. ``scripts/install-service.sh`` (offline, from the wheelhouse) with a VM config: socketcan on vcan0,
@@ -194,7 +194,7 @@ def main() -> None:
     # virtme-ng's init, which runs this driver, has made its mounts: exo-vm-varlib.service may now fix
     # /var/lib/private, and the boot-time start of the unit, ordered after it, proceeds
     Path("/run/exo-vm-ready").touch()
-    # 1. install: the same command the host ran in a chroot (exo_daemon/devtools/systemd_vm.py), now
+    # 1. install: the same command the host ran in a chroot (tools/systemd_vm.py), now
     # against the running systemd (daemon-reload, verify, enable)
     args = Path("/root/exo-install-args").read_text().split("\n")
     cfg = Path(args[args.index("--config") + 1])

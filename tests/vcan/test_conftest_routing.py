@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from exo_daemon.devtools.vm import IN_VM_ENV, vcan0_usable
+from tools.vm import IN_VM_ENV, vcan0_usable
 
 CONFTEST = Path(__file__).resolve().parents[1] / "conftest.py"
 MARK = "pytest.mark." + "vcan"  # spelled apart so this file is not itself picked up as a vcan test file

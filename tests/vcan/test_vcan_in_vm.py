@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from exo_daemon.devtools.vm import VmError, find_vcan_test_files, run_vcan_tests_in_vm, vcan0_usable
+from tools.vm import VmError, find_vcan_test_files, run_vcan_tests_in_vm, vcan0_usable
 
 TESTS_DIR = Path(__file__).resolve().parents[1]
 IN_CI = os.environ.get("CI", "").lower() == "true"

@@ -1,4 +1,4 @@
-"""The VM runner's pure parts (exo_daemon/devtools/vm.py), on the host, without booting anything."""
+"""The VM runner's pure parts (tools/vm.py), on the host, without booting anything."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from exo_daemon.devtools.vm import (
+from tools.vm import (
     KERNEL_ENV,
     TIMEOUT_ENV,
     RunCounts,
@@ -19,7 +19,7 @@ from exo_daemon.devtools.vm import (
     parse_junit,
     run_vcan_tests_in_vm,
 )
-from exo_daemon.devtools.vm import _Follower as Follower
+from tools.vm import _Follower as Follower
 
 MARK = "pytest.mark." + "vcan"  # spelled apart so this file is not itself picked up as a vcan test file
 

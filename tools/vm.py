@@ -7,7 +7,7 @@ emulation (``--disable-kvm``: a KVM guest hangs here). Inside, vcan0 is brought 
 ``python -m pytest -m vcan <files>`` runs; its output, JUnit XML and exit code land in a writable
 directory shared with the host (``--rwdir``), so the verdict never depends on parsing the VM console.
 
-Usage (developers): ``python -m exo_daemon.devtools.vm [test files...]``.
+Usage (developers): ``python -m tools.vm [test files...]``.
 """
 
 from __future__ import annotations
@@ -306,7 +306,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("files", nargs="*", type=Path, help="test files (default: all with pytest.mark.vcan)")
     parser.add_argument("--timeout", type=float, default=None, help="hard limit, seconds (default 1500)")
     args = parser.parse_args(argv)
-    repo = Path(__file__).resolve().parents[2]
+    repo = Path(__file__).resolve().parents[1]
     files = [f.resolve() for f in args.files] or find_vcan_test_files(repo / "tests")
     ci = os.environ.get("CI", "").lower() == "true"
     with tempfile.TemporaryDirectory(prefix="exo-vcan-vm-") as tmp:

@@ -10,7 +10,7 @@ root, adds the current project as a wheel, and boots it with ``vng --systemd --r
 --disable-kvm``; a command runs as root once systemd is up, writing its results into the root (the
 console arrives mangled), where the host reads them after the VM powered off.
 
-Usage (developers): ``python -m exo_daemon.devtools.systemd_vm [--keep]`` runs tests/systemd's driver.
+Usage (developers): ``python -m tools.systemd_vm [--keep]`` runs tests/systemd's driver.
 """
 
 from __future__ import annotations
@@ -339,7 +339,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--build-only", action="store_true", help="only build (or check) the cached root")
     parser.add_argument("--timeout", type=float, default=1800.0)
     args = parser.parse_args(argv)
-    repo = Path(__file__).resolve().parents[2]
+    repo = Path(__file__).resolve().parents[1]
     try:
         if args.build_only:
             path, built = ensure_root(repo, find_kernel())
