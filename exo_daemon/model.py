@@ -4,8 +4,10 @@ A model holds the arrays of :meth:`Pipeline.state_arrays` (prototypes, GVF weigh
 weights, optimizer and replay buffer) with the GVF traces cleared, plus a JSON header: the format, the
 montage (signal names, kinds, units, ranges), the terrains, the digest of the config sections that
 shape the learned arrays (``montage``, ``terrains``, ``skc``, ``gvf``, ``policy`` without ``net`` and ``init``),
-the full config digest, the nets, and where it was trained (``trained_on``: synthetic, hugadb, logs,
-csv; participants; ticks). :func:`apply_model` refuses a model whose montage, terrains or shaping
+the full config digest, the nets, where it was trained (``trained_on``: synthetic, hugadb, logs,
+csv; participants; ticks) and ``trained_config``: the config keys only training decides
+(:func:`trained_sections`). :func:`config_from_model` takes those from the header, so an operator's
+config need not repeat them; :func:`apply_model` refuses a model whose montage, terrains or shaping
 digest differ from the pipeline's config, naming what differs.
 """
 
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -23,7 +26,8 @@ from numpy.typing import NDArray
 from safetensors import SafetensorError
 from safetensors.numpy import load_file, save_file
 
-from exo_daemon.config import Config, digest, to_mapping
+from exo_daemon.config import Config, ConfigError, digest, to_mapping
+from exo_daemon.config.loader import from_mapping
 
 FORMAT = "exo-daemon-model/1"
 PACKAGED_PREFIX = "packaged:"
@@ -63,6 +67,59 @@ def shaping_digest(config: Config) -> str:
                    "gvf": config.gvf, "policy": policy_map, "learner": learner})  # fmt: skip
 
 
+def trained_sections(config: Config) -> dict[str, dict[str, Any]]:
+    """The config keys only training decides: ``skc``, ``gvf``, ``policy``, ``learner``, ``training``.
+
+    An operator's config keeps the rest (bus, montage, terrains, Zenoh, safety, checkpoints, the loop,
+    the decision gate) and, of these sections, ``policy.net`` (which of the model's nets to deploy),
+    ``policy.init`` / ``policy.init_allow_simulated`` (where the model comes from) and
+    ``learner.fixed_*`` (how the model goes on learning from its user).
+    """
+    operator_policy = ("net", "init", "init_allow_simulated")
+    return {
+        "skc": to_mapping(config.skc),
+        "gvf": to_mapping(config.gvf),
+        "policy": {k: v for k, v in to_mapping(config.policy).items() if k not in operator_policy},
+        "learner": {k: v for k, v in to_mapping(config.learner).items() if not k.startswith("fixed_")},
+        "training": to_mapping(config.training),
+    }
+
+
+def _leaves(value: Any, path: str = "") -> dict[str, Any]:
+    """Key paths of nested mappings (``skc.prototypes``) → their values; a list is one value."""
+    if isinstance(value, Mapping):
+        return {k: v for key, sub in value.items() for k, v in _leaves(sub, f"{path}{key}.").items()}
+    return {path[:-1]: value}
+
+
+def config_from_model(config: Config, model: Model, operator: Mapping[str, Any]) -> Config:
+    """``config`` with the keys only training decides taken from ``model``'s header (docs/models.md).
+
+    ``operator`` is the mapping the operator's file holds: a key of those sections it sets to another
+    value than the model's is refused (:class:`ModelError` naming the key); keys it leaves out take the
+    model's values. A model whose header carries no ``trained_config`` (written by older code) leaves
+    ``config`` as it is: :func:`apply_model` then checks the shaping digest alone.
+    """
+    trained = model.header.get("trained_config")
+    if not isinstance(trained, dict):
+        return config
+    mapping = to_mapping(config)
+    for section, values in trained.items():
+        mapping[section] = {**mapping.get(section, {}), **values}
+    try:
+        resolved = from_mapping(Config, mapping)
+    except ConfigError as err:
+        raise ModelError(f"model {model.path}: its trained_config is not a valid config: {err}") from None
+    ours, theirs = _leaves(to_mapping(config)), _leaves(to_mapping(resolved))
+    for key in sorted(_leaves(operator)):
+        if key.split(".")[0] in trained and key in theirs and ours.get(key) != theirs[key]:
+            raise ModelError(
+                f"model {model.path}: {key} is decided by training ({theirs[key]!r} in the model), "
+                f"the config sets {ours.get(key)!r}: leave it out of the config"
+            )
+    return resolved
+
+
 def montage_header(config: Config) -> list[dict[str, Any]]:
     return list(to_mapping(config.montage)["signals"])
 
@@ -94,6 +151,7 @@ def save_model(path: str | Path, pipeline: Any, info: dict[str, Any]) -> Path:
         "nets": list(pipeline.nets),
         "deployed": pipeline.deployed,
         "members": config.policy.members,
+        "trained_config": trained_sections(config),
         **info,
     }
     out = Path(path)

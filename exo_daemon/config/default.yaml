@@ -51,6 +51,7 @@ policy:
   windows: [3, 10, 33, 66]  # ticks (90 ms, 300 ms, 1 s, 2 s) of the windowed features (docs/method.md §4)
   members: 3              # the deployed net as an ensemble of three, from different seeds (docs/method.md §4); 1: one net
   init: ""                # a model from `exo-daemon train` (docs/models.md); empty: start untrained
+  init_allow_simulated: false  # true: accept a model trained on simulated participants (docs/models.md)
   encoder: [64, 32]       # decreasing-size encoding layers
   head: [32]
   seed: 0
@@ -110,7 +111,7 @@ safety:                   # named fault checks (exo_daemon.decision.checks); any
   safe_mode: ""           # a terrain name; empty: the first terrain (even_ground here)
   recovery_s: 1.0         # a fault ends once it has been clear this long...
   recovery: []            # ...or per fault, e.g. [{code: DEADLINE_MISSES, recovery_s: 3.0}]
-  disabled: []            # fault codes not checked (for replay and evaluation only)
+  disabled: []            # fault codes not checked: replay and evaluation only (`exo-daemon run` refuses it)
   max_age_s: 0.1          # CHANNEL_STALE: no valid value for longer than this (about 3 ticks)
   stuck_s: 2.0            # CHANNEL_STALE: value bit-identical for longer than this; 0 = off
   range_margin: 0.0       # VALUE_OUT_OF_RANGE: allowed excess beyond [min, max], fraction of max - min

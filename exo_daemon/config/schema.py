@@ -114,7 +114,7 @@ class PolicyConfig:
     head: tuple[int, ...] = (32,)
     seed: int = field(default=0, metadata={"range": (0, None)})
     windows: tuple[int, ...] = field(default=(3, 10, 33, 66), metadata={"min_len": 1})
-    members: int = field(default=1, metadata={"range": (1, 8)})
+    members: int = field(default=3, metadata={"range": (1, 8)})
     init: str = ""
     init_allow_simulated: bool = False
 

@@ -17,13 +17,15 @@ import can
 from exo_daemon.canbus.ingest import CanIngest, IngestCore, open_bus
 from exo_daemon.canbus.replay import LogError, lockstep, read_log, replay_onto_bus
 from exo_daemon.config import Config, ConfigError, default_config, load_config
+from exo_daemon.config.loader import read_yaml
+from exo_daemon.runtime import flushed_denormals, single_threaded_math
 from exo_daemon.sample_set import SampleSet
 from exo_daemon.zenoh_link.publisher import ZenohOutputs
 from exo_daemon.zenoh_link.session import ZenohLinkError, open_session
 
 from .checkpoint import CheckpointStore
 from .clock import RealClock, VirtualClock
-from .rt import configure_realtime, flushed_denormals, freeze_gc, limit_malloc_arenas, single_threaded_math
+from .rt import configure_realtime, freeze_gc, limit_malloc_arenas
 from .sdnotify import Notifier
 from .service import Daemon, state_directory
 
@@ -35,6 +37,29 @@ def _load(path: str | None) -> Config | None:
         return load_config(path) if path else default_config()
     except ConfigError as err:
         print(f"exo-daemon: {path}: {err}", file=sys.stderr)
+        return None
+
+
+def _with_model_settings(config: Config, config_path: str | None) -> Config | None:
+    """``config`` with what only training decides taken from the ``policy.init`` model's header
+    (:func:`exo_daemon.model.config_from_model`); None, after one line, if the file contradicts it.
+
+    A model that cannot be read leaves ``config`` as it is: the service then says why and starts
+    untrained (docs/models.md).
+    """
+    from exo_daemon.model import ModelError, config_from_model, load_model
+
+    if not config.policy.init:
+        return config
+    try:
+        model = load_model(config.policy.init)
+    except ModelError:
+        return config
+    try:
+        operator = read_yaml(config_path) if config_path else {}
+        return config_from_model(config, model, operator if isinstance(operator, dict) else {})
+    except (ModelError, ConfigError) as err:
+        print(f"exo-daemon run: {config_path}: {err}", file=sys.stderr)
         return None
 
 
@@ -68,13 +93,25 @@ def wait_for_bus(
 def run_service(config_path: str, init: str | None = None) -> int:
     """Run until SIGTERM/SIGINT. Exit codes: 0 clean stop, 2 bad config, 3 Zenoh could not start.
 
-    ``init`` (``--init``) overrides ``policy.init``: the model to start from without a checkpoint.
+    ``init`` (``--init``) overrides ``policy.init``: the model to start from without a checkpoint. A
+    config with ``safety.disabled`` is refused: every fault check runs on a wearer (replay and
+    evaluation may disable some).
     """
     config = _load(config_path)
     if config is None:
         return 2
+    if config.safety.disabled:
+        codes = ", ".join(config.safety.disabled)
+        print(
+            f"exo-daemon run: {config_path}: safety.disabled ({codes}) is for replay and evaluation only",
+            file=sys.stderr,
+        )
+        return 2
     if init is not None:
         config = dataclasses.replace(config, policy=dataclasses.replace(config.policy, init=init))
+    config = _with_model_settings(config, config_path)
+    if config is None:
+        return 2
     single_threaded_math()
     limit_malloc_arenas()
     stop = threading.Event()
