@@ -92,10 +92,13 @@ def import_graph() -> dict[str, dict[str, int]]:
 
 
 def layer_of(module: str) -> int:
+    """The layer of ``module``'s longest listed prefix; -1 if none (``exo_daemon`` names only the package's
+    own ``__init__``, not every module)."""
     best, level = "", -1
     for i, (_, prefixes) in enumerate(LAYERS):
         for prefix in prefixes:
-            if (module == prefix or module.startswith(prefix + ".")) and len(prefix) > len(best):
+            inside = module.startswith(prefix + ".") and prefix != "exo_daemon"
+            if (module == prefix or inside) and len(prefix) > len(best):
                 best, level = prefix, i
     return level
 
@@ -134,6 +137,13 @@ def test_the_graph_sees_top_level_lazy_and_type_only_imports() -> None:
     assert "exo_daemon.datasets.errors" in GRAPH["exo_daemon.evaluation.replay"]  # absolute from-import
     assert "exo_daemon.datasets.resample" in GRAPH["exo_daemon.datasets.hugadb"]  # relative from-import
     assert sum(len(t) for t in GRAPH.values()) > 200
+
+
+def test_layers_are_found_by_the_longest_prefix() -> None:
+    assert layer_of("exo_daemon.evaluation.cli") == len(LAYERS) - 1
+    assert LAYERS[layer_of("exo_daemon.evaluation.sources")][0] == "evaluation"
+    assert LAYERS[layer_of("exo_daemon")][0] == "ground floor"
+    assert layer_of("exo_daemon.not_listed") == -1
 
 
 def test_a_cycle_is_found() -> None:
