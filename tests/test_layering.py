@@ -1,4 +1,4 @@
-"""The package's import graph (docs/method.md "Layers"): no cycle, and no module imports a higher layer.
+"""The package's import graph (docs/layout.md, "Layers"): no cycle, and no module imports a higher layer.
 
 Every module of ``exo_daemon`` is parsed (not imported), and every ``import`` statement counts: at the
 top, inside a function (a lazy import still ties the modules together) and under ``TYPE_CHECKING``
@@ -153,7 +153,7 @@ def test_a_cycle_is_found() -> None:
 
 @pytest.mark.parametrize("module", sorted(MODULES))
 def test_every_module_has_a_layer(module: str) -> None:
-    assert layer_of(module) >= 0, f"{module}: no layer; add it to LAYERS here and to docs/method.md"
+    assert layer_of(module) >= 0, f"{module}: no layer; add it to LAYERS here and to docs/layout.md"
 
 
 def test_no_import_cycle() -> None:
