@@ -24,9 +24,9 @@ import numpy as np
 import torch
 
 from exo_daemon.config import Config, default_config
-from exo_daemon.daemon.rt import flushed_denormals, single_threaded_math
 from exo_daemon.model import PAPER_MODEL, apply_model, load_model
 from exo_daemon.pipeline import Pipeline, Sensed
+from exo_daemon.runtime import flushed_denormals, single_threaded_math
 from exo_daemon.sample_set import SampleSet
 
 STAGES = (

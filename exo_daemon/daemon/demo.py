@@ -29,6 +29,7 @@ from exo_daemon.canbus.ingest import CanIngest
 from exo_daemon.config import Config, default_config
 from exo_daemon.evaluation import metrics
 from exo_daemon.model import PAPER_MODEL
+from exo_daemon.runtime import flushed_denormals
 from exo_daemon.zenoh_link import protocol as P
 from exo_daemon.zenoh_link.publisher import ZenohOutputs
 from exo_daemon.zenoh_link.session import loopback_endpoint, open_session
@@ -37,7 +38,7 @@ from firmware_sim.sender import send_ticks
 from firmware_sim.session import sim_session
 
 from .clock import RealClock
-from .rt import configure_realtime, flushed_denormals
+from .rt import configure_realtime
 from .service import Daemon
 
 log = logging.getLogger(__name__)

@@ -22,10 +22,6 @@ import os
 import threading
 from dataclasses import dataclass, field
 
-from exo_daemon.runtime import denormals_flushed as denormals_flushed
-from exo_daemon.runtime import flushed_denormals as flushed_denormals
-from exo_daemon.runtime import single_threaded_math as single_threaded_math
-
 log = logging.getLogger(__name__)
 
 

@@ -32,9 +32,9 @@ import numpy as np
 
 from exo_daemon.daemon.checkpoint import CheckpointStore
 from exo_daemon.daemon.demo import SimRig
-from exo_daemon.daemon.rt import flushed_denormals
 from exo_daemon.daemon.service import CheckpointWriter
 from exo_daemon.decision import Decision
+from exo_daemon.runtime import flushed_denormals
 
 from .burn import burn
 
@@ -155,7 +155,8 @@ def _other_core() -> tuple[int | None, int | None]:
 @flushed_denormals()
 def run_soak(minutes: float, seed: int = 0, busy: bool = True) -> dict[str, Any]:
     """Run the soak for ``minutes`` of real time; the figures as a JSON-able dict."""
-    from exo_daemon.daemon.rt import limit_malloc_arenas, move_other_threads, single_threaded_math
+    from exo_daemon.daemon.rt import limit_malloc_arenas, move_other_threads
+    from exo_daemon.runtime import single_threaded_math
 
     single_threaded_math()
     limit_malloc_arenas()  # before the rig starts its threads, as run_service does

@@ -16,8 +16,9 @@ import pytest
 
 from exo_daemon.config import GVFGroup
 from exo_daemon.daemon import rt
-from exo_daemon.daemon.rt import configure_realtime, denormals_flushed, flushed_denormals, freeze_gc
+from exo_daemon.daemon.rt import configure_realtime, freeze_gc
 from exo_daemon.gvf import GVFBank
+from exo_daemon.runtime import denormals_flushed, flushed_denormals
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -125,7 +126,7 @@ def test_single_threaded_math_gives_torch_and_every_blas_one_thread() -> None:
     code = """
 import json, numpy, scipy.linalg, torch
 from threadpoolctl import threadpool_info
-from exo_daemon.daemon.rt import single_threaded_math
+from exo_daemon.runtime import single_threaded_math
 single_threaded_math()
 print(json.dumps({"torch": torch.get_num_threads(), "pools": [p["num_threads"] for p in threadpool_info()]}))
 """
