@@ -41,7 +41,8 @@ from numpy.typing import NDArray
 from exo_daemon.config import Config, MontageConfig
 from exo_daemon.config.schema import TrainingConfig
 from exo_daemon.features.window import window_features
-from exo_daemon.pipeline import MEMBER_SEED_STRIDE, Pipeline, PolicyUnit
+from exo_daemon.pipeline import Pipeline
+from exo_daemon.policy.ensemble import MEMBER_SEED_STRIDE, PolicyUnit
 from exo_daemon.policy.nets import PolicyNet, build_net
 
 FloatArray = NDArray[np.float64]

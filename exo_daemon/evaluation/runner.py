@@ -28,7 +28,8 @@ from tqdm import tqdm
 
 from exo_daemon.config import Config, to_mapping
 from exo_daemon.config.loader import from_mapping
-from exo_daemon.pipeline import Pipeline, PolicyUnit
+from exo_daemon.pipeline import Pipeline
+from exo_daemon.policy.ensemble import PolicyUnit
 
 from . import protocols, sources
 from .executor import run_tasks, write_participant

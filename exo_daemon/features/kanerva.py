@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from exo_daemon.config import SKCConfig
+from exo_daemon.state.arrays import Arrays, take
 
 _MARGIN = 1e-9  # well above the rounding error of |P|² − 2P·S + |S|² for states in the unit cube
 
@@ -60,6 +61,16 @@ class SelectiveKanervaCoder:
     def n_active(self) -> int:
         """Number of ones in every feature vector: c_1 + c_2 + ..."""
         return int(sum(self.levels))
+
+    def state_arrays(self, prefix: str = "") -> Arrays:
+        """The prototypes as ``<prefix>prototypes`` (drawn from ``skc.seed``: saved so a restore can check them)."""
+        return {f"{prefix}prototypes": self.prototypes.copy()}
+
+    def load_state_arrays(self, arrays: Arrays, prefix: str = "") -> None:
+        """Check that ``arrays`` hold this coder's own prototypes; ValueError otherwise (nothing to assign:
+        the prototypes are a function of the config)."""
+        if not np.array_equal(take(arrays, f"{prefix}prototypes", self.prototypes), self.prototypes):
+            raise ValueError("checkpoint prototypes differ from this config's (another skc.seed?)")
 
     def nearest(self, state: NDArray[np.float64]) -> NDArray[np.int64]:
         """The c_1 nearest prototype indices, ordered by (exact distance, index).

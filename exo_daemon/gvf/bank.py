@@ -38,6 +38,10 @@ from numpy.typing import NDArray
 from scipy.linalg import blas
 
 from exo_daemon.config import GVFGroup
+from exo_daemon.state.arrays import Arrays, take
+
+#: What each group saves: W (as ``w``, GVFs × features), the trace, V and V_old (Algorithm 2).
+GROUP_STATE = ("w", "e", "v", "v_old")
 
 
 @dataclass(slots=True)
@@ -146,6 +150,41 @@ class GVFBank:
     def drop_pending(self) -> None:
         """Forget the transition waiting for :meth:`learn` (when restored state replaces the bank's)."""
         self._pending = None
+
+    def state_arrays(self, prefix: str = "") -> Arrays:
+        """The bank's learned state as named arrays (copies), a pending TOTD step learned first so they
+        hold every transition seen: ``x`` (the last active set; empty before the first state), ``steps``
+        (TOTD steps taken) and, per group ``i``, ``i/w``, ``i/e``, ``i/v``, ``i/v_old``."""
+        self.learn()
+        x = self.x if self.x is not None else np.zeros(0, dtype=np.int64)
+        out: Arrays = {f"{prefix}x": x.copy(), f"{prefix}steps": np.array([self.steps], dtype=np.int64)}
+        for i, g in enumerate(self.groups):
+            out.update({f"{prefix}{i}/{k}": getattr(g, k).copy() for k in GROUP_STATE})
+        return out
+
+    def load_state_arrays(self, arrays: Arrays, prefix: str = "") -> None:
+        """Restore :meth:`state_arrays` (``x`` absent: no state yet); ValueError naming what is missing,
+        mis-shaped, out of range or non-finite, with nothing assigned. A pending transition is dropped:
+        the restored state replaces it."""
+        steps = np.asarray(take(arrays, f"{prefix}steps", np.zeros(1, dtype=np.int64))).astype(np.int64)
+        if steps[0] < 0:
+            raise ValueError(f"checkpoint {prefix}steps is negative")
+        x = np.asarray(arrays.get(f"{prefix}x", np.zeros(0)), dtype=np.int64)
+        if x.size not in (0, self.n_active) or (x.size and not 0 <= x.min() <= x.max() < self.n_features):
+            raise ValueError(f"checkpoint {prefix}x is not a valid active-feature set")
+        groups = [
+            {k: take(arrays, f"{prefix}{i}/{k}", getattr(g, k)) for k in GROUP_STATE}
+            for i, g in enumerate(self.groups)
+        ]
+        for i, grp in enumerate(groups):
+            if not all(np.isfinite(v).all() for v in grp.values()):
+                raise ValueError(f"checkpoint GVF group {i} holds non-finite values")
+        self.drop_pending()
+        self.steps = int(steps[0])
+        self.x = x if x.size else None
+        for g, grp in zip(self.groups, groups, strict=True):
+            for k, v in grp.items():
+                getattr(g, k)[...] = v
 
     def update(self, active: NDArray[np.int64], z: NDArray[np.float64]) -> NDArray[np.float64]:
         """One whole TOTD step for every GVF on the transition x → x' = ``active`` with cumulants ``z``.

@@ -12,6 +12,8 @@ from numpy.typing import NDArray
 
 from exo_daemon.config import MontageConfig
 
+from .arrays import Arrays, take
+
 
 class Normalizer:
     """``state = clip((value - min) / (max - min), 0, 1)`` per signal; NaN holds the previous state."""
@@ -35,6 +37,17 @@ class Normalizer:
         finite = np.isfinite(z)
         self.last[finite] = z[finite]
         return self.last.copy()
+
+    def state_arrays(self, prefix: str = "") -> Arrays:
+        """The hold (the last valid state of each signal) as ``<prefix>last``."""
+        return {f"{prefix}last": self.last.copy()}
+
+    def load_state_arrays(self, arrays: Arrays, prefix: str = "") -> None:
+        """Restore :meth:`state_arrays`; ValueError (nothing assigned) unless it is a state in [0, 1]."""
+        last = np.asarray(take(arrays, f"{prefix}last", self.last), dtype=np.float64)
+        if not (np.isfinite(last).all() and ((last >= 0) & (last <= 1)).all()):
+            raise ValueError(f"checkpoint {prefix}last is not a normalized state in [0, 1]")
+        self.last[:] = last
 
     def to_physical(self, state: NDArray[np.float64]) -> NDArray[np.float64]:
         """Inverse map, for reporting predictions in the signal's own units."""

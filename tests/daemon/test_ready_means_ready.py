@@ -173,6 +173,5 @@ def test_run_service_sends_ready_watchdog_and_stopping_and_restarts_onto_its_che
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    # It started again on the directory the first run wrote (READY, clean exit), whatever it restored:
-    # an untrained daemon's checkpoint is refused today (tests/daemon/test_service_bad_checkpoints.py).
-    assert proc.returncode == 0 and "checkpoints in" in out and "restore: " in out, out
+    # It started again on the directory the first run wrote (READY, clean exit) and restored it.
+    assert proc.returncode == 0 and "checkpoints in" in out and "(restore: restored)" in out, out

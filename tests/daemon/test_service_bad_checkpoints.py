@@ -180,13 +180,27 @@ def test_a_daemon_given_only_bad_checkpoints_starts_fresh_sends_ready_and_says_w
     assert d.status()["checkpoint"]["restore"] == "fresh_start"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Pipeline.load_state_arrays refuses an untrained pipeline's own state: rebuilding the int8 "
-    "net needs at least one replay row (policy/int8.py from_float); the daemon then starts fresh",
-)
 def test_a_daemon_that_never_learned_restores_its_own_checkpoint(config: Config, tmp_path: Path) -> None:
+    """No label ever came, so the replay buffer is empty: the GVFs, the normalizer's hold and the
+    counters still come back exactly, and the int8 nets are built as at start (no replay row yet)."""
     state = tmp_path / "state"
-    _good(config, state, updates=0)
+    first = Daemon(config, _Ingest(config), None, VirtualClock(), store=CheckpointStore(state))
+    rng, n = np.random.default_rng(5), len(config.montage.signals)
+    samples = [SampleSet.from_values(k / 33.0, rng.random(n)) for k in range(60)]
+    for s in samples[:50]:
+        first.pipeline.step(s)  # unlabelled: the GVFs learn, the policy does not
+    saved = first.pipeline.state_arrays()
+    assert first.writer is not None and first.writer.save_now(saved, first.checkpoint_meta())
+    first.writer.close()
     d = Daemon(config, _Ingest(config), None, VirtualClock(), store=CheckpointStore(state))
     assert d.restore() == "restored", d.restore_reasons
+    got = d.pipeline.state_arrays()
+    assert sorted(got) == sorted(saved)
+    for key, want in saved.items():
+        assert got[key].dtype == want.dtype and np.array_equal(got[key], want), key
+    p = d.pipeline
+    assert (p.tick, p.gvfs.steps, p.learner_updates(), p.model_version()) == (50, 49, 0, 0)
+    assert p.gvfs.groups[0].w.any() and not np.all(p.normalizer.last == 0.5)
+    for s in samples[50:]:  # and it goes on exactly as the daemon that wrote the checkpoint
+        a, b = first.pipeline.step(s), p.step(s)
+        assert np.array_equal(a.probs, b.probs) and np.array_equal(a.predictions, b.predictions)

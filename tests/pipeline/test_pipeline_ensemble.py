@@ -14,7 +14,8 @@ from exo_daemon.config import ConfigError, config_from_dict, packaged_config
 from exo_daemon.config.schema import TrainingConfig
 from exo_daemon.evaluation.protocols import frozen_decisions
 from exo_daemon.model import ModelError, apply_model, load_model, save_model
-from exo_daemon.pipeline import Pipeline, softmax
+from exo_daemon.pipeline import Pipeline
+from exo_daemon.policy.ensemble import softmax
 from exo_daemon.sample_set import SampleSet
 from exo_daemon.training import SensedRecording, train
 

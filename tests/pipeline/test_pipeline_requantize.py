@@ -1,4 +1,4 @@
-"""The int8 rebuilds of :meth:`Pipeline.requantize` (docs/method.md §4): after the first build no learn
+"""The int8 rebuilds of :meth:`PolicyEnsemble.requantize` (docs/method.md §4): after the first build no learn
 step runs a one-shot calibration, each build advances the running :class:`CalibrationRun` by at most
 one step and swaps its :class:`Calibration` in on the build it finishes (the one-shot calibration of the
 start's weights on the rows as read), restore and training calibrate at once, and the deployed int8 net
@@ -14,8 +14,9 @@ import pytest
 
 from exo_daemon.bench import synthetic_stream
 from exo_daemon.config import config_from_dict
-from exo_daemon.pipeline import CALIBRATION_CHUNK, Pipeline
+from exo_daemon.pipeline import Pipeline
 from exo_daemon.policy import quantize
+from exo_daemon.policy.ensemble import CALIBRATION_CHUNK, PolicyEnsemble
 from exo_daemon.policy.int8 import Int8Policy
 from exo_daemon.sample_set import SampleSet
 from firmware_sim.gait import simulate, values_by_name
@@ -26,14 +27,14 @@ from firmware_sim.scenario import load_scenario
 SMALL = {"skc": {"prototypes": 600, "active": [60, 20, 5]}, "policy": {"members": 1}}
 
 
-class OneShotEvery16(Pipeline):
-    """:meth:`Pipeline.requantize` before the incremental calibration: one-shot on every 16th build."""
+class OneShotEvery16(PolicyEnsemble):
+    """:meth:`PolicyEnsemble.requantize` before the incremental calibration: one-shot on every 16th build."""
 
-    def requantize(self, name: str, full: bool = False) -> None:
-        unit = self.policies[name]
+    def requantize(self, key: str, full: bool = False) -> None:
+        unit = self.units[key]
         if full or unit.version % 16 == 0 or not unit.int8.can_requantize:
             buf = unit.learner.buffer
-            n = min(len(buf), self.config.learner.calibration_samples)
+            n = min(len(buf), self.cfg.calibration_samples)
             unit.int8 = Int8Policy.from_float(unit.net, buf.signals[:n], buf.predictions[:n])
         else:
             unit.int8 = unit.int8.requantized(unit.net)
@@ -137,9 +138,11 @@ def test_restore_and_training_builds_calibrate_at_once() -> None:
     _assert_same_int8(unit.int8, fresh)
 
 
-def _agreement(pipe_type: type[Pipeline], n_ticks: int) -> tuple[np.ndarray, list[np.ndarray]]:
+def _agreement(schedule: type[PolicyEnsemble], n_ticks: int) -> tuple[np.ndarray, list[np.ndarray]]:
     config = config_from_dict({"policy": {"members": 1}})  # the deployed windowed net, one; the paper's SKC
-    pipe = pipe_type(config, with_fp32=True)
+    pipe = Pipeline(config, with_fp32=True)
+    for ens in pipe.ensembles.values():  # the same nets and builds so far, rebuilt on ``schedule``'s
+        ens.__class__ = schedule
     ticks = list(simulate(load_scenario("paper"), participant(1), config.terrains))[:n_ticks]
     agree, fp32 = [], []
     for tk in ticks:
@@ -152,7 +155,7 @@ def _agreement(pipe_type: type[Pipeline], n_ticks: int) -> tuple[np.ndarray, lis
 def test_in_stream_agreement_matches_the_one_shot_schedule() -> None:
     """The same stream, the same float net (int8 builds never touch learning); int8 vs float top-1."""
     n = 2400
-    new, fp_new = _agreement(Pipeline, n)
+    new, fp_new = _agreement(PolicyEnsemble, n)
     old, fp_old = _agreement(OneShotEvery16, n)
     for a, b in zip(fp_new, fp_old, strict=True):
         assert a.tobytes() == b.tobytes()  # the float nets learned bit for bit alike

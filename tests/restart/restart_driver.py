@@ -6,8 +6,13 @@ checkpoint writer thread, a SMALL config and a 1 s checkpoint interval. It write
 (atomically) once the checkpoint is restored and, after every tick, the learner's update counter to
 ``status-RUN.txt`` (one fixed-width ``pwrite``), so the parent knows the learned state at the kill.
 
-``zygote STATE``: import everything once (torch takes seconds), then fork one ``run`` per ``start RUN``
-line on stdin and answer ``pid PID``; ``reap PID`` answers ``exit PID RC`` (negative: killed by that
+``run STATE RUN LABELS INIT``: the same, with the firmware's mode selections ``LABELS`` (always,
+sometimes, never), starting from the model ``INIT`` when no checkpoint is usable (``-``: untrained), and
+the learned state as restored written to ``restored-RUN.safetensors`` before the loop starts (the
+restart matrix compares it with the checkpoint the run found).
+
+``zygote STATE``: import everything once (torch takes seconds), then fork one ``run`` per
+``start RUN [LABELS INIT]`` line on stdin and answer ``pid PID``; ``reap PID`` answers ``exit PID RC`` (negative: killed by that
 signal). Each forked run is a fresh process that only knows what it restores from disk.
 
 Test-only hook (never in production code): checkpoint writes are slowed to about ``SLOW_WRITE_S`` by
@@ -27,6 +32,7 @@ from typing import Any
 
 import can
 import torch
+from safetensors.numpy import save_file
 
 from exo_daemon.canbus.ingest import CanIngest
 from exo_daemon.config import Config, config_from_dict
@@ -54,13 +60,15 @@ SMALL: dict[str, Any] = {
 }
 
 
-def restart_config(state: Path, channel: str) -> Config:
-    """The small config of every run, checkpointing into ``state``, on a private virtual CAN channel."""
+def restart_config(state: Path, channel: str, init: str = "") -> Config:
+    """The small config of every run, checkpointing into ``state``, on a private virtual CAN channel,
+    starting from the model ``init`` when no checkpoint is usable (empty: untrained)."""
     c = config_from_dict(SMALL)
     return dataclasses.replace(
         c,
         checkpoint=dataclasses.replace(c.checkpoint, directory=str(state)),
         can=dataclasses.replace(c.can, interface="virtual", channel=channel),
+        policy=dataclasses.replace(c.policy, init=init),
     )
 
 
@@ -82,17 +90,17 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def run(state: Path, run_id: int) -> None:
-    """One daemon run until SIGKILL (or MAX_RUN_S)."""
+def run(state: Path, run_id: int, labels: str = "always", init: str = "", dump: bool = False) -> None:
+    """One daemon run until SIGKILL (or MAX_RUN_S); ``dump``: write the restored state's arrays."""
     checkpoint._write_all = _slow_write_all  # test-only: widen the mid-checkpoint window
     torch.set_num_threads(1)
     channel = f"restart-{os.getpid()}-{run_id}"
-    config = restart_config(state, channel)
+    config = restart_config(state, channel, init)
     stop = threading.Event()
     sim_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
 
     def frames() -> Any:
-        for _, msgs in sim_session("default", 0, labels="always", config=config, seed=run_id, t0=time.time()):
+        for _, msgs in sim_session("default", 0, labels=labels, config=config, seed=run_id, t0=time.time()):
             if stop.is_set():
                 return
             yield msgs
@@ -102,6 +110,8 @@ def run(state: Path, run_id: int) -> None:
     clock = RealClock(config.loop.spin_s)
     daemon = Daemon(config, CanIngest(config), None, clock, store=store)
     daemon.start()
+    if dump:
+        save_file(daemon.pipeline.state_arrays(), str(state.parent / f"restored-{run_id}.safetensors"))
     restored = {
         "run": run_id,
         "pid": os.getpid(),
@@ -138,7 +148,11 @@ def zygote(state: Path) -> None:
             if pid == 0:
                 code = 0
                 try:
-                    run(state, int(arg))
+                    run_id, *more = arg.split()
+                    if more:
+                        run(state, int(run_id), more[0], "" if more[1] == "-" else more[1], dump=True)
+                    else:
+                        run(state, int(run_id))
                 except BaseException as err:
                     print(f"run {arg} failed: {err!r}", file=sys.stderr, flush=True)
                     code = 1
@@ -156,5 +170,7 @@ if __name__ == "__main__":
     mode, state_dir = sys.argv[1], Path(sys.argv[2])
     if mode == "zygote":
         zygote(state_dir)
+    elif len(sys.argv) > 4:
+        run(state_dir, int(sys.argv[3]), sys.argv[4], "" if sys.argv[5] == "-" else sys.argv[5], dump=True)
     else:
         run(state_dir, int(sys.argv[3]))

@@ -12,6 +12,10 @@ checkpoint's temp file is being written (the driver slows the write). After ever
   falls to a fresh start once a checkpoint exists, and learned state never goes backwards;
 - learned state lost = learner updates at the kill − updates restored, at most what the loop can learn
   in one checkpoint interval plus one (slowed) write, plus half a second of slack.
+
+The restart matrix runs a daemon that never received a label, one labelled in its first run only, and
+one started from a model; after each SIGKILL the next run's learned state, as restored, equals the
+newest checkpoint's arrays exactly (GVFs, SKC, normalization, counters, every net's learner state).
 """
 
 from __future__ import annotations
@@ -28,7 +32,9 @@ import time
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
 import pytest
+from safetensors.numpy import load_file
 
 from exo_daemon.daemon.checkpoint import CheckpointStore, LoadResult
 
@@ -73,8 +79,9 @@ class Zygote:
         stdin.flush()
         return self._line()
 
-    def start(self, run: int) -> int:
-        return int(self._send(f"start {run}").split()[1])
+    def start(self, run: int, how: str = "") -> int:
+        """Fork run ``run``; ``how``: ``LABELS INIT`` for a run that dumps what it restored."""
+        return int(self._send(f"start {run} {how}".strip()).split()[1])
 
     def reap(self, pid: int) -> int:
         return int(self._send(f"reap {pid}").split()[2])
@@ -179,3 +186,98 @@ def test_fifty_sigkills_each_restart_loads_a_consistent_checkpoint(tmp_path: Pat
         f"mean {sum(lost) / len(lost):.1f} (bound {LOST_BOUND} = {RATE_HZ:g}/s x ({INTERVAL_S:g} s "
         f"interval + {SLOW_WRITE_S:g} s write + 0.5 s)); restored updates at the end {restored_before}"
     )
+
+
+def _model(path: Path) -> str:
+    """A model for the driver's config, trained on a few labelled ticks (what ``exo-daemon train`` writes)."""
+    import restart_driver
+
+    from exo_daemon.bench import synthetic_stream
+    from exo_daemon.model import SIMULATED, save_model
+    from exo_daemon.pipeline import Pipeline
+
+    config = restart_driver.restart_config(path.parent, "model")
+    pipe = Pipeline(config)
+    sets, labels = synthetic_stream(config, 120, seed=2)
+    for s, y in zip(sets, labels, strict=True):
+        pipe.step(s, int(y))
+    save_model(path, pipe, {"trained_on": SIMULATED, "participants": [0], "ticks": len(sets)})
+    return str(path)
+
+
+def _wait_for_checkpoint(state: Path, digest: str, ticks: int) -> LoadResult:
+    res: list[LoadResult] = []
+
+    def written() -> bool:
+        res[:] = [CheckpointStore(state).load_latest(digest)]
+        return res[0].path is not None and int(res[0].meta["ticks"]) >= ticks
+
+    _wait_for(written, f"a checkpoint of {ticks} ticks")
+    return res[0]
+
+
+def _updates(arrays: dict[str, np.ndarray], net: str) -> int:
+    return int(arrays[f"policy/{net}/learner/meta"][0])  # ContinualLearner.state_arrays: updates first
+
+
+MATRIX = {  # what the first run is fed; every later run gets no label
+    "never_labelled": ("never", False),
+    "labelled_once": ("always", False),
+    "from_model": ("always", True),
+}
+
+
+@pytest.mark.parametrize("case", list(MATRIX))
+def test_the_restart_matrix_restores_exactly_what_was_checkpointed(tmp_path: Path, case: str) -> None:
+    import restart_driver
+
+    from exo_daemon.daemon.service import model_digest
+    from exo_daemon.model import load_model, start_arrays
+
+    first_labels, from_model = MATRIX[case]
+    init = _model(tmp_path / "model.safetensors") if from_model else ""
+    state = tmp_path / "state"
+    config = restart_driver.restart_config(state, "x", init)
+    digest, net = model_digest(config), config.policy.net
+    zygote = Zygote(state)
+    live, ticks = 0, 0
+    try:
+        for run in range(3):
+            expected = CheckpointStore(state).load_latest(digest)
+            labels = first_labels if run == 0 else "never"
+            live = zygote.start(run, f"{labels} {init or '-'}")
+            _wait_for((tmp_path / f"restore-{run}.json").exists, f"run {run} to restore")
+            got = json.loads((tmp_path / f"restore-{run}.json").read_text())
+            restored = load_file(str(tmp_path / f"restored-{run}.safetensors"))
+            if run == 0:  # nothing to restore yet: untrained, or the model
+                assert got["status"] == ("initial_model" if from_model else "fresh_start"), got
+                if from_model:
+                    model = start_arrays(load_model(init).arrays)
+                    fixed = f"policy/{net}/learner/fixed_layers"
+                    assert int(restored[fixed][0]) == config.learner.fixed_layers
+                    assert all(np.array_equal(restored[k], v) for k, v in model.items() if k != fixed)
+            else:  # after a SIGKILL: exactly the newest checkpoint, every array and counter
+                assert got["status"] == "restored", got["reasons"]
+                assert expected.path is not None and sorted(restored) == sorted(expected.arrays)
+                for key, want in expected.arrays.items():
+                    assert restored[key].dtype == want.dtype and np.array_equal(restored[key], want), key
+                tick, steps = (int(v) for v in restored["pipeline/counters"])
+                assert got["ticks"] == tick == int(expected.meta["ticks"]) and 0 < steps < tick
+                assert got["updates"] == _updates(restored, net) == int(expected.meta["learner_updates"])
+                replay = restored[f"policy/{net}/replay/labels"].size  # rows held
+                if case == "never_labelled":
+                    assert got["updates"] == 0 and replay == 0 and expected.meta["model_version"] == 0
+                else:
+                    assert got["updates"] > 0 and replay > 0
+                fixed = int(restored[f"policy/{net}/learner/fixed_layers"][0])
+                assert fixed == (config.learner.fixed_layers if from_model else 0)
+                assert restored["gvf/x"].size and restored["gvf/0/w"].any()
+            ticks = int(restored["pipeline/counters"][0])
+            _wait_for_checkpoint(state, digest, ticks + int(RATE_HZ))  # GVF steps and labels in it
+            os.kill(live, signal.SIGKILL)
+            assert zygote.reap(live) == -signal.SIGKILL, f"run {run} ended before the kill"
+            live = 0
+    finally:
+        if live:
+            os.kill(live, signal.SIGKILL)
+        zygote.close()
