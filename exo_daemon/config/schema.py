@@ -139,7 +139,7 @@ class LearnerConfig:
     ``requantize_every`` / ``calibration_samples``: the deployed int8 net is rebuilt from the float net
     every ``requantize_every`` Adam updates, on the last calibration (about 0.6 ms on the deployed
     ``windowed_latent_gvf`` net), and each rebuild also advances a running recalibration on
-    ``calibration_samples`` replay rows by one step of at most ``policy.ensemble.CALIBRATION_CHUNK`` (256) rows
+    ``calibration_samples`` replay rows by one step of at most ``pipeline.CALIBRATION_CHUNK`` (256) rows
     of one pass (about 0.85 ms; 1000 rows take 11 rebuilds), swapped in when it finishes; a one-shot
     recalibration of 1000 rows took 11-30 ms in one tick (docs/method.md §4). The chunk is no config key:
     a key here would change the learner digest every shipped model is checked against (exo_daemon/model.py).
