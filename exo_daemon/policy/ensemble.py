@@ -1,8 +1,8 @@
 """One policy net of the pipeline as an ensemble of members, with their learners and int8 builds
 (paper Fig. 1a, "policy"; docs/method.md §4, §5).
 
-Member m of a net is the net built from the seeds + m × :data:`MEMBER_SEED_STRIDE`; its probabilities are
-the mean of its members' softmax outputs (one member: its own). Each member has a CLEAR learner
+Member m is the net built from the seeds + m × :data:`MEMBER_SEED_STRIDE`; the ensemble's probabilities
+are the mean of its members' softmax outputs (one member: its own). Each member has a CLEAR learner
 (:class:`.learner.ContinualLearner`) and the int8 build the daemon decides with, rebuilt every
 ``learner.requantize_every`` Adam steps (:meth:`PolicyEnsemble.requantize`). The members' builds run
 side by side (:class:`.int8.Int8Ensemble`), each member's logits bit for bit its own.
@@ -20,6 +20,7 @@ import torch
 from numpy.typing import NDArray
 
 from exo_daemon.config import Config
+from exo_daemon.state.arrays import Arrays
 
 from .int8 import Int8Ensemble, Int8Policy
 from .learner import ContinualLearner
@@ -27,7 +28,6 @@ from .nets import WINDOWED_KINDS, PolicyNet, build_net
 from .quantize import CalibrationRun
 
 FloatArray = NDArray[np.float64]
-Arrays = dict[str, NDArray[np.generic]]
 #: Rows of one calibration pass per int8 build (docs/method.md §4).
 CALIBRATION_CHUNK = 256
 #: Seed offset between the members of an ensemble (``policy.members``, docs/method.md §4): member m
