@@ -139,7 +139,7 @@ class LearnerConfig:
     ``requantize_every`` / ``calibration_samples``: the deployed int8 net is rebuilt from the float net
     every ``requantize_every`` Adam updates, on the last calibration, and each rebuild also advances a
     running recalibration on ``calibration_samples`` replay rows by one step of at most
-    ``pipeline.CALIBRATION_CHUNK`` rows of one pass, swapped in when it finishes (docs/method.md §4). So
+    ``policy.ensemble.CALIBRATION_CHUNK`` rows of one pass, swapped in when it finishes (docs/method.md §4). So
     no tick pays for a whole pass over the rows. Between rebuilds the int8 net lags the float net it was
     built from; how much that costs for each interval: docs/results/selection.md, "The int8 rebuild
     interval". The chunk is no config key: a key here would change the learner digest every shipped

@@ -24,11 +24,11 @@ from exo_daemon.canbus.ingest import IngestCore
 from exo_daemon.canbus.replay import lockstep, read_log
 from exo_daemon.config import Config, default_config
 from exo_daemon.daemon.clock import VirtualClock
-from exo_daemon.daemon.rt import flushed_denormals, single_threaded_math
 from exo_daemon.daemon.run import LockstepIngest
 from exo_daemon.daemon.service import Daemon
 from exo_daemon.model import PAPER_MODEL
 from exo_daemon.pipeline import Pipeline
+from exo_daemon.runtime import flushed_denormals, single_threaded_math
 from exo_daemon.sample_set import SampleSet
 
 LOG = Path(__file__).parent / "data" / "walk_20s.blf"
