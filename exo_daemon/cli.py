@@ -59,9 +59,19 @@ def _run(args: argparse.Namespace) -> int:
 
 def _demo(args: argparse.Namespace) -> int:
     from exo_daemon.daemon.demo import run_demo
-    from exo_daemon.zenoh_link.session import ZenohLinkError
+    from exo_daemon.model import ModelError
+    from exo_daemon.zenoh_link.session import ZenohLinkError, check_endpoint
 
+    if not args.seconds > 0:
+        print(f"exo-daemon demo: --seconds must be a positive number; got {args.seconds:g}", file=sys.stderr)
+        return 2
+    if not args.warmup_seconds >= 0:
+        print(f"exo-daemon demo: --warmup-seconds must be 0 or more; got {args.warmup_seconds:g}",
+              file=sys.stderr)  # fmt: skip
+        return 2
     try:
+        if args.listen is not None:
+            check_endpoint(args.listen, "listen")
         run_demo(
             seconds=args.seconds,
             json_path=args.json,
@@ -72,6 +82,9 @@ def _demo(args: argparse.Namespace) -> int:
         )
     except ZenohLinkError as err:  # e.g. --listen on a port in use
         print(f"exo-daemon demo: {err}", file=sys.stderr)
+        return 2
+    except ModelError as err:  # an explicit --init that cannot be used stops the run before it starts
+        print(f"exo-daemon demo: --init: {err}", file=sys.stderr)
         return 2
     return 0
 
@@ -95,7 +108,9 @@ def _soak(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     from exo_daemon.daemon.run import replay_log
 
-    return replay_log(args.log, args.config, lockstep=args.lockstep, json_path=args.json)
+    return replay_log(
+        args.log, args.config, lockstep=args.lockstep, json_path=args.json, init=args.init, strict=args.strict
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -192,6 +207,18 @@ def build_parser() -> argparse.ArgumentParser:
         "at recorded timing)",
     )
     p.add_argument("--json", metavar="PATH", help="lockstep: write the summary as JSON to PATH")
+    p.add_argument(
+        "--init",
+        metavar="MODEL",
+        help="lockstep: start from this model (packaged:NAME or a path; overrides the config's policy.init; "
+        "default: the config's, with the packaged config none, so untrained); refused before the replay if "
+        "the config cannot use it",
+    )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse a log that ended early (a cut .blf or .asc) instead of replaying what it holds",
+    )
     p.set_defaults(func=_replay)
 
     p = sub.add_parser("check-config", help="validate a config file and say what it holds")

@@ -160,6 +160,26 @@ def check_compatible(model: Model, config: Config, real_sensors: bool = False) -
         )
 
 
+def check_members(model: Model, config: Config) -> None:
+    """Raise :class:`ModelError` unless the model's deployed net is ``config``'s ``policy.net``, an
+    ensemble of ``policy.members`` (with one member, any deployed net: the config names the one run)."""
+    members, ours = model.header.get("members", 1), config.policy.members
+    if members != ours or (model.header.get("deployed") != config.policy.net and ours > 1):
+        raise ModelError(
+            f"model {model.path}: its deployed net {model.header.get('deployed')!r} is an ensemble of "
+            f"{members}, not this config's {config.policy.net!r} of policy.members = {ours}"
+        )
+
+
+def check_init(spec: str, config: Config, real_sensors: bool = False) -> Model:
+    """Read the model ``spec`` names and check it against ``config`` as :func:`apply_model` will: an
+    explicit ``--init`` is refused here, before a run starts, rather than started untrained."""
+    model = load_model(spec)
+    check_compatible(model, config, real_sensors)
+    check_members(model, config)
+    return model
+
+
 def apply_model(pipeline: Any, model: Model, real_sensors: bool = False) -> None:
     """Start ``pipeline`` from ``model`` (every net the pipeline runs must be in it, the deployed one
     with as many ensemble members as ``policy.members``)."""
@@ -167,12 +187,7 @@ def apply_model(pipeline: Any, model: Model, real_sensors: bool = False) -> None
     missing = [n for n in pipeline.nets if n not in model.header.get("nets", [])]
     if missing:
         raise ModelError(f"model {model.path}: holds no {missing} net (it has {model.header.get('nets')})")
-    members, ours = model.header.get("members", 1), pipeline.config.policy.members
-    if members != ours or (model.header.get("deployed") != pipeline.deployed and ours > 1):
-        raise ModelError(
-            f"model {model.path}: its deployed net {model.header.get('deployed')!r} is an ensemble of "
-            f"{members}, not this config's {pipeline.deployed!r} of policy.members = {ours}"
-        )
+    check_members(model, pipeline.config)
     try:
         pipeline.start_from(model.arrays)
     except ValueError as err:

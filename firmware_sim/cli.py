@@ -21,6 +21,7 @@ import can
 import yaml
 
 from exo_daemon.canbus.ingest import open_bus
+from exo_daemon.canbus.replay import check_log_path
 from exo_daemon.config import Config, ConfigError, default_config, load_config
 
 from .scenario import packaged_scenarios
@@ -42,6 +43,8 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def frames_from_args(args: argparse.Namespace, t0: float) -> Iterator[list[can.Message]]:
     """The frames of every tick the arguments describe."""
+    if args.duration is not None and not args.duration > 0:
+        raise ValueError(f"--duration must be a positive number of seconds; got {args.duration:g}")
     config: Config = load_config(args.config) if args.config else default_config()
     session = sim_session(
         args.scenario, args.participant, args.fault, args.labels, args.seed, config, args.duration, t0
@@ -59,10 +62,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def record(args: argparse.Namespace) -> int:
-    """Write the frames to a log file, stamped in simulation time from ``--t0``."""
+    """Write the frames to a log file, stamped in simulation time from ``--t0``; only formats that
+    ``exo-daemon replay`` reads back (checked before anything is simulated or written)."""
+    check_log_path(args.out)
+    ticks = frames_from_args(args, t0=args.t0)
     n = 0
     with can.Logger(str(Path(args.out))) as logger:
-        for frames in frames_from_args(args, t0=args.t0):
+        for frames in ticks:
             for msg in frames:
                 logger.on_message_received(msg)
                 n += 1
@@ -82,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.set_defaults(func=run)
     p = sub.add_parser("record", help="write simulated sensor frames to a python-can log file")
-    p.add_argument("--out", required=True, help="FILE.blf | .asc | .csv | .log")
+    p.add_argument("--out", required=True, help="FILE.blf | .asc | .csv | .log | .trc | .db | .mf4 (.gz too)")
     p.add_argument("--t0", type=float, default=0.0, help="timestamp of the first tick (s)")
     _common(p)
     p.set_defaults(func=record)

@@ -28,7 +28,7 @@ import zenoh
 from exo_daemon.canbus.ingest import CanIngest
 from exo_daemon.config import Config, default_config
 from exo_daemon.evaluation import metrics
-from exo_daemon.model import PAPER_MODEL
+from exo_daemon.model import PAPER_MODEL, ModelError, check_init
 from exo_daemon.zenoh_link import protocol as P
 from exo_daemon.zenoh_link.publisher import ZenohOutputs
 from exo_daemon.zenoh_link.session import loopback_endpoint, open_session
@@ -131,6 +131,7 @@ class SimRig:
         self._stop = threading.Event()
         self._t_start = 0.0
         scenario = demo_scenario(seconds, self.config.terrains)
+        self.session = open_session(self.config.zenoh)  # first: a bad endpoint leaves nothing open
         frames = sim_session(
             scenario, participant, faults=faults, labels="always", config=self.config, t0=time.time()
         )
@@ -140,10 +141,12 @@ class SimRig:
         self._sim_bus = can.Bus(interface="virtual", channel=self.channel, receive_own_messages=False)
         self._sim = threading.Thread(target=self._send, name="firmware-sim", daemon=True)
         self.ingest = CanIngest(self.config)
-        self.session = open_session(self.config.zenoh)
         holder: dict[str, Daemon] = {}
         self.outputs = ZenohOutputs.from_config(
-            self.session, self.config, health=lambda: holder["d"].status() if "d" in holder else {}
+            self.session,
+            self.config,
+            health=lambda: holder["d"].status() if "d" in holder else {},
+            model_version=lambda: holder["d"].pipeline.model_version() if "d" in holder else 0,
         )
         self.daemon = Daemon(self.config, self.ingest, self.outputs, self.clock)
         holder["d"] = self.daemon
@@ -230,13 +233,24 @@ def run_demo(
     init: str = DEMO_MODEL,
 ) -> dict[str, Any]:
     """Start from ``init`` (empty: untrained), warm up (``warmup_s`` simulated seconds in lockstep),
-    then run the demo for ``seconds`` of real time; prints live lines and returns the summary."""
+    then run the demo for ``seconds`` of real time; prints live lines and returns the summary.
+
+    A model ``init`` names that this config cannot use is a :class:`~exo_daemon.model.ModelError`
+    before anything starts (never an untrained run that says it started from it).
+    """
+    if not seconds > 0 or not warmup_s >= 0:
+        raise ValueError(f"seconds must be > 0 and warmup_s >= 0; got {seconds!r}, {warmup_s!r}")
     train_until = seconds * 2.0 / 3.0
     base = default_config()
     config = dataclasses.replace(base, policy=dataclasses.replace(base.policy, init=init))
+    if init:
+        check_init(init, config)  # the demo's bus is virtual: simulated models are allowed
     rig = SimRig(seconds, participant, labels_until_s=train_until, listen=listen, config=config)
     print(watch_commands(rig.endpoint, rig.config.zenoh.prefix), flush=True)
     rig.daemon.restore()  # the shipped model first, so the warm-up personalizes it
+    if init and rig.daemon.restore_status != "initial_model":
+        rig.close()
+        raise ModelError(f"model {init}: could not be applied (see the log above); nothing was run")
     warm = warm_up(rig, warmup_s, participant)
     terrains = rig.config.terrains
     subscriber = _ModeSubscriber(rig.endpoint, rig.config.zenoh.prefix, len(terrains))

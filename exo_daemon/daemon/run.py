@@ -17,6 +17,7 @@ import can
 from exo_daemon.canbus.ingest import CanIngest, IngestCore, open_bus
 from exo_daemon.canbus.replay import LogError, lockstep, read_log, replay_onto_bus
 from exo_daemon.config import Config, ConfigError, default_config, load_config
+from exo_daemon.model import ModelError, check_init
 from exo_daemon.sample_set import SampleSet
 from exo_daemon.zenoh_link.publisher import ZenohOutputs
 from exo_daemon.zenoh_link.session import ZenohLinkError, open_session
@@ -91,8 +92,8 @@ def run_service(config_path: str, init: str | None = None) -> int:
     outputs = ZenohOutputs.from_config(
         session,
         config,
-        info=lambda: {"name": "exo-daemon", "montage": config.montage.name, "net": config.policy.net},
         health=lambda: holder["d"].status() if "d" in holder else {},
+        model_version=lambda: holder["d"].pipeline.model_version() if "d" in holder else 0,
     )
     store = CheckpointStore(state_directory(config), keep=config.checkpoint.keep)
     daemon = Daemon(config, ingest, outputs, RealClock(config.loop.spin_s), store=store, notifier=Notifier())
@@ -143,40 +144,83 @@ class LockstepIngest:
 
 
 def replay_log(
-    log_path: str, config_path: str | None, lockstep: bool = True, json_path: str | None = None
+    log_path: str,
+    config_path: str | None,
+    lockstep: bool = True,
+    json_path: str | None = None,
+    init: str | None = None,
+    strict: bool = False,
 ) -> int:
-    """Replay ``log_path``: in lockstep through the whole daemon (virtual clock), or onto the configured bus."""
+    """Replay ``log_path``: in lockstep through the whole daemon (virtual clock), or onto the configured bus.
+
+    ``init`` (``--init``, lockstep only) overrides ``policy.init``: the model the replayed daemon starts
+    from, checked before anything is read. A log that ended early is replayed as far as it goes, with
+    a warning saying how far; with ``strict`` it is refused. Exit codes: 0 replayed, 2 refused.
+    """
     config = _load(config_path)
     if config is None:
         return 2
     if not Path(log_path).is_file():
         print(f"exo-daemon: {log_path}: no such log file", file=sys.stderr)
         return 2
+    if init is not None and not lockstep:
+        print("exo-daemon replay: --init needs --lockstep (onto a bus, the running daemon's own model "
+              "decides)", file=sys.stderr)  # fmt: skip
+        return 2
+    early: list[str] = []
     try:
+        frames = read_log(log_path, strict=strict, early_end=early.append)
         if not lockstep:
             bus = open_bus(config.can.interface, config.can.channel, config.can.bitrate)
             try:
-                stats = replay_onto_bus(read_log(log_path), bus)
+                stats = replay_onto_bus(frames, bus)
             finally:
                 bus.shutdown()
             print(f"replayed onto {config.can.interface}:{config.can.channel}: {stats}")
+            _warn_early(early)
             return 0
-        return _replay_lockstep(config, log_path, json_path)
+        return _replay_lockstep(lockstep_config(config, init), frames, json_path, early)
     except LogError as err:  # one line naming the file and what is wrong; no traceback
         print(f"exo-daemon: {err}", file=sys.stderr)
+        return 2
+    except ModelError as err:
+        print(f"exo-daemon replay: --init: {err}", file=sys.stderr)
         return 2
     except (can.CanError, OSError) as err:
         print(f"exo-daemon: replay of {log_path}: {type(err).__name__}: {err}", file=sys.stderr)
         return 2
 
 
+def lockstep_config(config: Config, init: str | None) -> Config:
+    """The config a lockstep replay runs: ``init`` as ``policy.init`` (checked: a model it cannot use is
+    a :class:`~exo_daemon.model.ModelError`), on no real bus, so a model trained on simulated
+    participants is allowed (a replay drives nothing)."""
+    policy = config.policy if init is None else dataclasses.replace(config.policy, init=init)
+    config = dataclasses.replace(
+        config, policy=policy, can=dataclasses.replace(config.can, interface="virtual")
+    )
+    if config.policy.init:
+        check_init(config.policy.init, config)
+    return config
+
+
+def _warn_early(early: list[str]) -> None:
+    for text in early:
+        print(f"exo-daemon replay: warning: {text}", file=sys.stderr)
+
+
 @flushed_denormals()
-def _replay_lockstep(config: Config, log_path: str, json_path: str | None) -> int:
+def _replay_lockstep(
+    config: Config, frames: Iterator[can.Message], json_path: str | None, early: list[str]
+) -> int:
     single_threaded_math()
     core = IngestCore(config)
-    ingest = LockstepIngest(lockstep(read_log(log_path), core, config.loop.rate_hz))
+    ingest = LockstepIngest(lockstep(frames, core, config.loop.rate_hz))
     clock = VirtualClock()
     daemon = Daemon(config, ingest, None, clock)
+    daemon.restore()  # policy.init, else untrained (no checkpoint store)
+    if config.policy.init and daemon.restore_status != "initial_model":
+        raise ModelError(f"model {config.policy.init}: could not be applied (see the log above)")
     hits = scored = 0
     k = 0
     while True:
@@ -192,13 +236,17 @@ def _replay_lockstep(config: Config, log_path: str, json_path: str | None) -> in
         clock.advance(1.0 / config.loop.rate_hz)
     summary: dict[str, Any] = {
         "ticks": daemon.counters.ticks,
+        "init": config.policy.init,
+        "restore": daemon.restore_status,
         "learner_updates": daemon.pipeline.learner_updates(),
         "policy_ticks_scored": scored,
         "policy_accuracy": round(hits / scored, 4) if scored else None,
         "mode_switches": daemon.counters.mode_switches,
         "faults": dict(daemon.counters.faults_seen),
+        "log_ended_early": early[0] if early else None,
     }
     print(json.dumps(summary, indent=2))
+    _warn_early(early)
     if json_path:
         Path(json_path).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return 0

@@ -401,8 +401,11 @@ HELDOUT_DEFAULT_NETS = ("control", "input_gvf", "latent_gvf", "windowed_latent_g
 
 def _frozen_nets(args: argparse.Namespace, config: Config, nets: list[str]) -> list[str]:
     """The nets ``--protocol frozen`` decides with: ``--nets`` if given, else every net the ``--init``
-    model holds; the model is read and checked against ``config`` here, before any data are loaded."""
-    from exo_daemon.model import check_compatible, load_model
+    model holds; the model is read and checked against ``config`` here (montage, shaping, and the
+    deployed net's ``policy.members``), before any data are loaded."""
+    import dataclasses
+
+    from exo_daemon.model import check_compatible, check_members, load_model
 
     if not args.init:
         raise sources.SourceError("--protocol frozen needs --init MODEL")
@@ -412,13 +415,15 @@ def _frozen_nets(args: argparse.Namespace, config: Config, nets: list[str]) -> l
     if args.nets == ",".join(ALL_NETS):  # not given
         if not held:
             raise ModelError(f"model {model.path}: holds no policy net")
-        return held
+        nets = held
     missing = [n for n in nets if n not in held]
     if missing:
         raise sources.SourceError(
             f"--nets: model {model.path} holds no {missing} net (it has {held}); leave --nets out to "
             "decide with the model's own nets"
         )
+    deployed = deployed_net(nets, config.policy.net)  # as each participant's task will deploy it
+    check_members(model, dataclasses.replace(config, policy=dataclasses.replace(config.policy, net=deployed)))  # type: ignore[arg-type]
     return nets
 
 

@@ -19,7 +19,8 @@ import numpy as np
 import zenoh
 from numpy.typing import ArrayLike
 
-from ..config import Config, to_mapping
+from .. import __version__
+from ..config import Config, digest, to_mapping
 from . import protocol as P
 from .labels import LabelInbox
 
@@ -100,16 +101,32 @@ class ZenohOutputs:
         *,
         info: Provider | None = None,
         health: Provider | None = None,
+        model_version: Callable[[], int] | None = None,
     ) -> ZenohOutputs:
         """Outputs for a daemon config: its prefix, terrains, montage and label limits; the config
-        queryable answers with the YAML form of ``daemon_config``."""
+        queryable answers with the YAML form of ``daemon_config``, the info queryable also with the
+        daemon's ``name``, ``version``, ``config_digest``, ``montage``, ``net`` and (from
+        ``model_version``, the deployed net's int8 builds since start) ``model_version``; ``info``
+        may add keys (docs/protocol.md, info JSON)."""
         zc = daemon_config.zenoh
+        fixed = {
+            "name": "exo-daemon",
+            "version": __version__,
+            "config_digest": digest(daemon_config),
+            "montage": daemon_config.montage.name,
+            "net": daemon_config.policy.net,
+        }
+
+        def answer_info() -> dict[str, Any]:
+            version = {"model_version": int(model_version())} if model_version is not None else {}
+            return {**fixed, **version, **(info() if info is not None else {})}
+
         return cls(
             session,
             zc.prefix,
             daemon_config.terrains,
             daemon_config.montage.names,
-            info=info,
+            info=answer_info,
             config=lambda: to_mapping(daemon_config),
             health=health,
             label_rate_hz=zc.label_rate_hz,
