@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -58,6 +60,18 @@ def test_demo_init_for_another_montage_is_refused_before_anything_runs(
     assert line.startswith("exo-daemon demo: --init: ") and "montage 'hugadb_acc_emg'" in line
     assert "paper30" in line
     assert "summary" not in out and "started from" not in out and "Zenoh:" not in out  # nothing started
+
+
+def test_run_init_for_another_montage_is_refused_before_anything_starts(tmp_path: Path) -> None:
+    config = tmp_path / "config.yaml"
+    config.write_text(f"checkpoint:\n  directory: {tmp_path / 'state'}\n", encoding="utf-8")
+    # a subprocess with a timeout: were the model not refused, the service would wait for its CAN bus
+    argv = [sys.executable, "-m", "exo_daemon.cli", "run", "--config", str(config), "--init", OTHER_MONTAGE]
+    res = subprocess.run(argv, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2
+    line = _one_line(res.stderr)
+    assert line.startswith("exo-daemon run: --init: ") and "montage 'hugadb_acc_emg'" in line
+    assert res.stdout == "" and not (tmp_path / "state").exists()
 
 
 def test_replay_init_starts_the_lockstep_replay_from_the_model(

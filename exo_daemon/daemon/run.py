@@ -67,15 +67,22 @@ def wait_for_bus(
 
 @flushed_denormals()
 def run_service(config_path: str, init: str | None = None) -> int:
-    """Run until SIGTERM/SIGINT. Exit codes: 0 clean stop, 2 bad config, 3 Zenoh could not start.
+    """Run until SIGTERM/SIGINT. Exit codes: 0 clean stop, 2 bad config or ``--init``, 3 Zenoh could not start.
 
-    ``init`` (``--init``) overrides ``policy.init``: the model to start from without a checkpoint.
+    ``init`` (``--init``) overrides ``policy.init``: the model to start from without a checkpoint; one
+    this config cannot use is refused before anything starts.
     """
     config = _load(config_path)
     if config is None:
         return 2
     if init is not None:
         config = dataclasses.replace(config, policy=dataclasses.replace(config.policy, init=init))
+    if init:  # an explicit --init that cannot be used is refused; a configured policy.init is only logged
+        try:
+            check_init(init, config, real_sensors=config.can.interface != "virtual")
+        except ModelError as err:
+            print(f"exo-daemon run: --init: {err}", file=sys.stderr)
+            return 2
     single_threaded_math()
     limit_malloc_arenas()
     stop = threading.Event()
