@@ -129,6 +129,7 @@ def test_at_33_hz_keep_alives_keep_systemds_rule_and_stop_when_a_tick_stalls(
         healthy_s = 3.0 * watchdog_s
         running = _drain(sock, healthy_s)
         ticks_before = daemon.counters.ticks
+        misses_healthy = dict(daemon.counters.faults_seen).get("DEADLINE_MISSES", 0)
         t_stall = time.monotonic()
         if stall == "hang":
             ingest.hang.set()
@@ -145,11 +146,14 @@ def test_at_33_hz_keep_alives_keep_systemds_rule_and_stop_when_a_tick_stalls(
     t_ready = running[0][0]
     pings = [t for t, m in running if "WATCHDOG=1" in m]
     gaps = [b - a for a, b in zip([t_ready, *pings], [*pings, t_stall], strict=True)]
-    assert max(gaps) <= watchdog_s / 2, f"a keep-alive gap of {max(gaps):.3f} s (WatchdogSec={watchdog_s:g}s)"
+    assert max(gaps) <= watchdog_s / 2, (
+        f"a keep-alive gap of {max(gaps):.3f} s (WatchdogSec={watchdog_s:g}s); "
+        f"ticks with DEADLINE_MISSES while healthy: {misses_healthy}"
+    )
     assert len(pings) <= healthy_s / (watchdog_s / 4) + 1  # paced by the Watchdog, not once per tick
     late = [t - t_stall for t, m in stalled if "WATCHDOG=1" in m]
     assert len(late) <= 1 and all(d <= watchdog_s / 4 for d in late), late
     if stall == "overrun":  # the loop kept running; the keep-alives were withheld on its own verdict
-        assert ticks_stalled >= 10 and daemon.watchdog.withheld > 0
-        assert daemon.counters.faults_seen.get("DEADLINE_MISSES", 0) > 0
+        assert ticks_stalled >= 10 and daemon.watchdog.withheld > 0, (ticks_stalled, daemon.watchdog.withheld)
+        assert daemon.counters.faults_seen.get("DEADLINE_MISSES", 0) > misses_healthy
     assert not runner.is_alive()
