@@ -17,14 +17,16 @@ import can
 from exo_daemon.canbus.ingest import CanIngest, IngestCore, open_bus
 from exo_daemon.canbus.replay import LogError, lockstep, read_log, replay_onto_bus
 from exo_daemon.config import Config, ConfigError, default_config, load_config
+from exo_daemon.config.loader import read_yaml
 from exo_daemon.model import ModelError, check_init
+from exo_daemon.runtime import flushed_denormals, single_threaded_math
 from exo_daemon.sample_set import SampleSet
 from exo_daemon.zenoh_link.publisher import ZenohOutputs
 from exo_daemon.zenoh_link.session import ZenohLinkError, open_session
 
 from .checkpoint import CheckpointStore
 from .clock import RealClock, VirtualClock
-from .rt import configure_realtime, flushed_denormals, freeze_gc, limit_malloc_arenas, single_threaded_math
+from .rt import configure_realtime, freeze_gc, limit_malloc_arenas
 from .sdnotify import Notifier
 from .service import Daemon, state_directory
 
@@ -36,6 +38,29 @@ def _load(path: str | None) -> Config | None:
         return load_config(path) if path else default_config()
     except ConfigError as err:
         print(f"exo-daemon: {path}: {err}", file=sys.stderr)
+        return None
+
+
+def _with_model_settings(config: Config, config_path: str | None) -> Config | None:
+    """``config`` with what only training decides taken from the ``policy.init`` model's header
+    (:func:`exo_daemon.model.config_from_model`); None, after one line, if the file contradicts it.
+
+    A model that cannot be read leaves ``config`` as it is: the service then says why and starts
+    untrained (docs/models.md).
+    """
+    from exo_daemon.model import ModelError, config_from_model, load_model
+
+    if not config.policy.init:
+        return config
+    try:
+        model = load_model(config.policy.init)
+    except ModelError:
+        return config
+    try:
+        operator = read_yaml(config_path) if config_path else {}
+        return config_from_model(config, model, operator if isinstance(operator, dict) else {})
+    except (ModelError, ConfigError) as err:
+        print(f"exo-daemon run: {config_path}: {err}", file=sys.stderr)
         return None
 
 
@@ -70,13 +95,24 @@ def run_service(config_path: str, init: str | None = None) -> int:
     """Run until SIGTERM/SIGINT. Exit codes: 0 clean stop, 2 bad config or ``--init``, 3 Zenoh could not start.
 
     ``init`` (``--init``) overrides ``policy.init``: the model to start from without a checkpoint; one
-    this config cannot use is refused before anything starts.
+    this config cannot use is refused before anything starts. A config with ``safety.disabled`` is
+    refused: every fault check runs on a wearer (replay and evaluation may disable some).
     """
     config = _load(config_path)
     if config is None:
         return 2
+    if config.safety.disabled:
+        codes = ", ".join(config.safety.disabled)
+        print(
+            f"exo-daemon run: {config_path}: safety.disabled ({codes}) is for replay and evaluation only",
+            file=sys.stderr,
+        )
+        return 2
     if init is not None:
         config = dataclasses.replace(config, policy=dataclasses.replace(config.policy, init=init))
+    config = _with_model_settings(config, config_path)
+    if config is None:
+        return 2
     if init:  # an explicit --init that cannot be used is refused; a configured policy.init is only logged
         try:
             check_init(init, config, real_sensors=config.can.interface != "virtual")
@@ -186,7 +222,12 @@ def replay_log(
             print(f"replayed onto {config.can.interface}:{config.can.channel}: {stats}")
             _warn_early(early)
             return 0
-        return _replay_lockstep(lockstep_config(config, init), frames, json_path, early)
+        config = _with_model_settings(lockstep_config(config, init), config_path)
+        if config is None:
+            return 2
+        if config.policy.init:
+            check_init(config.policy.init, config)
+        return _replay_lockstep(config, frames, json_path, early)
     except LogError as err:  # one line naming the file and what is wrong; no traceback
         print(f"exo-daemon: {err}", file=sys.stderr)
         return 2
@@ -199,16 +240,12 @@ def replay_log(
 
 
 def lockstep_config(config: Config, init: str | None) -> Config:
-    """The config a lockstep replay runs: ``init`` as ``policy.init`` (checked: a model it cannot use is
-    a :class:`~exo_daemon.model.ModelError`), on no real bus, so a model trained on simulated
-    participants is allowed (a replay drives nothing)."""
+    """The config a lockstep replay runs: ``init`` as ``policy.init``, on no real bus, so a model trained
+    on simulated participants is allowed (a replay drives nothing)."""
     policy = config.policy if init is None else dataclasses.replace(config.policy, init=init)
-    config = dataclasses.replace(
+    return dataclasses.replace(
         config, policy=policy, can=dataclasses.replace(config.can, interface="virtual")
     )
-    if config.policy.init:
-        check_init(config.policy.init, config)
-    return config
 
 
 def _warn_early(early: list[str]) -> None:

@@ -16,7 +16,6 @@ Exit status: 0 all participants ran, 1 some failed (the report covers the rest),
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -25,17 +24,22 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from exo_daemon.config import Config, ConfigError, digest, load_config, packaged_config
-from exo_daemon.model import ModelError
+from exo_daemon.cli_options import (
+    add_executor_options,
+    add_recording_options,
+    data_folder,
+    dataset_config,
+    git_commit,
+    participants,
+)
+from exo_daemon.config import Config, ConfigError, digest
+from exo_daemon.model import Model, ModelError
 from exo_daemon.policy.nets import deployed_net
 
 from . import sources, variant
 
 PROTOCOLS = ("prequential", "split", "lopo", "frozen")  # --protocol: one function each in .protocols
 ALL_NETS = ("control", "input_gvf", "latent_gvf", *variant.VARIANT_NETS, "windowed_latent_gvf")
-DEFAULT_HUGADB = "../shared/data/hugadb"
-MONTAGES = ("full", "acc_emg")
-MONTAGE_HELP = "HuGaDB montage (--dataset hugadb, or logs recorded from HuGaDB; default full)"
 
 
 def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -45,11 +49,8 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="evaluate the policy nets on participants (paper's Table 1, figures, statistics)",
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
-    p.add_argument("--dataset", required=True, choices=sources.DATASETS)
-    p.add_argument("--data", metavar="DIR", help=f"dataset folder (hugadb default: {DEFAULT_HUGADB})")
+    add_recording_options(p)
     p.add_argument("--out", metavar="DIR", required=True, help="where the report and figures go")
-    p.add_argument("--montage", choices=MONTAGES, help=MONTAGE_HELP)
-    p.add_argument("--participants", nargs="+", metavar="ID", help="participant ids (default: all)")
     p.add_argument(
         "--nets",
         default=",".join(ALL_NETS),
@@ -58,19 +59,10 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
         "nets the --init model holds)",
     )
     p.add_argument("--seeds", type=int, default=1, help="repetitions with different seeds (default 1)")
-    p.add_argument("--jobs", type=int, default=2, help="parallel worker processes (default 2)")
-    p.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
-        help="send the tasks to this Dask distributed scheduler (tcp://host:port) instead of local "
-        "worker processes (--jobs)",
-    )
-    p.add_argument("--config", metavar="PATH", help="a config file instead of the dataset's packaged one")
+    add_executor_options(p, "parallel worker processes")
     p.add_argument(
         "--variant-config", metavar="PATH", help="overlay for the multiscale_gvf net (default: packaged)"
     )
-    p.add_argument("--scenario", default=sources.DEFAULT_SCENARIO, help="firmware_sim scenario (synthetic)")
-    p.add_argument("--max-steps", type=int, metavar="N", help="stream at most N ticks per participant")
     p.add_argument(
         "--protocol",
         choices=PROTOCOLS,
@@ -80,6 +72,20 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--init", metavar="MODEL", help="frozen: the model to decide with (packaged:NAME or a path)"
+    )
+    p.add_argument(
+        "--allow-in-sample",
+        action="store_true",
+        help="frozen: score participants the --init model was trained on (refused otherwise); the report "
+        "then says in-sample",
+    )
+    p.add_argument(
+        "--development",
+        nargs="+",
+        metavar="ID",
+        default=[],
+        help="held-out protocols: the participants used for any choice (method, parameters, model); the "
+        "report's headline gives the mean over the others beside the mean over all",
     )
     p.add_argument(
         "--lopo-pool",
@@ -103,58 +109,12 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def _config(args: argparse.Namespace) -> Config:
-    if args.montage and args.dataset in ("synthetic", "csv"):
-        raise sources.SourceError(
-            f"--montage is HuGaDB's (hugadb, logs); --dataset {args.dataset} has its own montage "
-            + ("(the folder's montage.yaml, docs/datasets.md)" if args.dataset == "csv" else "(the paper's)")
-        )
-    if args.config:
-        return load_config(args.config)
-    if args.dataset == "csv":  # the folder's own montage.yaml (docs/datasets.md)
-        from exo_daemon.datasets.csv_recordings import load_montage
-
-        return load_montage(args.data or "")
-    if args.dataset == "hugadb" or (args.dataset == "logs" and args.montage):
-        return packaged_config(f"hugadb_{args.montage or 'full'}")
-    return packaged_config("default")
-
-
-def _git(*args: str) -> str | None:
-    try:
-        res = subprocess.run(
-            ["git", *args], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=10
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return res.stdout.strip() if res.returncode == 0 else None
-
-
-def _git_commit() -> str | None:
-    """The commit of the checkout this package runs from (reports say which code made them), if any;
-    suffixed ``+modified`` when the code (``exo_daemon/``, ``firmware_sim/``) differs from it."""
-    commit = _git("rev-parse", "HEAD")
-    if not commit:
-        return None
-    changed = _git("status", "--porcelain", "--untracked-files=no", "--", ":/exo_daemon", ":/firmware_sim")
-    return commit + ("+modified" if changed else "")
-
-
 def _nets(text: str) -> list[str]:
     nets = [n.strip() for n in text.split(",") if n.strip()]
     bad = [n for n in nets if n not in ALL_NETS]
     if bad or not nets:
         raise sources.SourceError(f"--nets: unknown {bad or text!r}; allowed: {', '.join(ALL_NETS)}")
     return list(dict.fromkeys(nets))
-
-
-def _participants(args: argparse.Namespace, data: str) -> list[str]:
-    requested = [p for item in args.participants or () for p in item.split(",") if p]
-    if args.dataset == "synthetic" and requested:
-        if not all(p.isdigit() for p in requested):
-            raise sources.SourceError(f"synthetic participant ids are numbers; got {requested}")
-        return requested
-    return sources.check_participants(requested, sources.list_participants(args.dataset, data))
 
 
 def add_baselines(out: Path, args: argparse.Namespace) -> dict[str, Any]:
@@ -176,7 +136,7 @@ def add_baselines(out: Path, args: argparse.Namespace) -> dict[str, Any]:
         meta = json.loads((out / "report.json").read_text(encoding="utf-8"))["meta"]
     except (OSError, ValueError, KeyError) as err:
         raise sources.SourceError(f"cannot read {out / 'report.json'}: {err}") from None
-    config = _config(args)
+    config = dataset_config(args)
     config_digest = digest(config)
     same_config = config_digest == meta.get("config_digest")
     if args.dataset == "synthetic" and meta.get("scenario") not in (None, args.scenario):
@@ -208,7 +168,7 @@ def add_baselines(out: Path, args: argparse.Namespace) -> dict[str, Any]:
         "label counts against each net's prequential confusion matrix"
     )
     return {
-        "code_commit": _git_commit(),
+        "code_commit": git_commit(),
         "command": "exo-daemon eval --rebuild --add-baselines",
         "note": f"computed after the nets' run from the same label streams ({check}); the nets were not re-run",
     }
@@ -259,7 +219,7 @@ def rebuild(out: Path, baselines: dict[str, Any] | None = None) -> int:
     if not results:
         print(f"exo-daemon eval --rebuild: no participants/*.json in {out}", file=sys.stderr)
         return 2
-    meta["report_commit"] = _git_commit()
+    meta["report_commit"] = git_commit()
     if baselines is not None:
         meta["baselines_added_by"] = baselines
     report = build_report(results, dataset, terrains, nets, meta)
@@ -272,9 +232,10 @@ def rebuild(out: Path, baselines: dict[str, Any] | None = None) -> int:
     return 0
 
 
-def rebuild_heldout(out: Path) -> int:
+def rebuild_heldout(out: Path, development: list[str] | None = None) -> int:
     """Re-render a held-out run's report from ``out/participants/*.json`` (runs of several invocations,
-    e.g. participants added later, merge here; ``meta.rebuilt_from`` lists the files)."""
+    e.g. participants added later, merge here; ``meta.rebuilt_from`` lists the files). ``development``:
+    the development participants, if given (else the report's own)."""
     import json
 
     from .heldout import build_heldout_report, render_heldout_markdown
@@ -298,11 +259,12 @@ def rebuild_heldout(out: Path) -> int:
         return 2
     meta = dict(old.get("meta", {}))
     meta["rebuilt_from"] = [f.name for f in files]
-    meta["report_commit"] = _git_commit()
+    meta["report_commit"] = git_commit()
     deployed = old.get("deployed_net", "windowed_latent_gvf" if "windowed_latent_gvf" in nets else nets[0])
     report = build_heldout_report(
-        protocol.pop(), results, old.get("dataset", ""), old.get("terrains", []), nets, deployed, meta
-    )
+        protocol.pop(), results, old.get("dataset", ""), old.get("terrains", []), nets, deployed, meta,
+        development or old.get("development", []), old.get("in_sample", []),
+    )  # fmt: skip
     (out / "report.json").write_text(to_json(report), encoding="utf-8")
     (out / "report.md").write_text(render_heldout_markdown(report), encoding="utf-8")
     print(f"rebuilt {out / 'report.json'} and report.md from {len(files)} participant files")
@@ -315,7 +277,7 @@ def run_eval(args: argparse.Namespace) -> int:
         print("exo-daemon eval: --add-baselines goes with --rebuild --protocol prequential", file=sys.stderr)
         return 2
     if args.rebuild and args.protocol != "prequential":
-        return rebuild_heldout(Path(args.out))
+        return rebuild_heldout(Path(args.out), args.development)
     if args.rebuild and args.add_baselines:
         try:
             added = add_baselines(Path(args.out), args)
@@ -328,12 +290,10 @@ def run_eval(args: argparse.Namespace) -> int:
     try:
         if args.seeds < 1 or args.jobs < 1 or (args.max_steps is not None and args.max_steps < 2):
             raise sources.SourceError("--seeds and --jobs must be >= 1, --max-steps >= 2")
-        data = args.data or (DEFAULT_HUGADB if args.dataset == "hugadb" else "")
-        if args.dataset != "synthetic" and not data:
-            raise sources.SourceError(f"--dataset {args.dataset} needs --data DIR")
-        config = _config(args)
+        data = data_folder(args)
+        config = dataset_config(args)
         nets = _nets(args.nets)
-        pids = _participants(args, data)
+        pids = participants(args, data)
         var_config = None
         if any(n in variant.VARIANT_NETS for n in nets):
             var_config = variant.variant_config(config, variant.overlay(args.variant_config))
@@ -360,7 +320,7 @@ def run_eval(args: argparse.Namespace) -> int:
         args.scenario,
         var_config,
     )
-    started, commit = time.monotonic(), _git_commit()  # the code as it streams, not as it ends
+    started, commit = time.monotonic(), git_commit()  # the code as it streams, not as it ends
     results, failures = run_all(tasks, min(args.jobs, len(tasks)), args.scheduler)
     for key, why in failures.items():
         print(f"exo-daemon eval: participant {key} failed: {why}", file=sys.stderr)
@@ -396,13 +356,41 @@ def run_eval(args: argparse.Namespace) -> int:
     return 1 if failures else 0
 
 
+def _print_changes(report: dict[str, Any]) -> None:
+    """The deployed net's change figures and headline, one line each."""
+
+    def pct(v: float) -> str:
+        return f"{100 * v:.1f} %" if np.isfinite(v) else "—"
+
+    def num(v: float, unit: str = "") -> str:
+        return f"{v:.2f}{unit}" if np.isfinite(v) else "—"
+
+    e = report["nets"][report["deployed_net"]]
+    for part in ("heldout", "gate"):
+        t = {k: v["mean"] for k, v in e[part].get("transitions", {}).items()}
+        if t:
+            print(f"{report['deployed_net'] + ' ' + ('votes' if part == 'heldout' else 'gate'):>28}: "
+                  f"latency {num(t['latency_s_median'], ' s')}, by 2nd contact {pct(t['by_second_contact'])}, "
+                  f"within 0.5 s {pct(t['within_0_5_s'])}, never reached {pct(t['never_reached'])}, false "
+                  f"switches/min steady {num(t['false_switches_per_min_steady'])}, at changes "
+                  f"{num(t['false_switches_per_min_transition'])}")  # fmt: skip
+    hl = report["headline"]
+    print(f"headline accuracy: {pct(hl['accuracy']['never_used'])} over never-used {hl['never_used']}, "
+          f"{pct(hl['accuracy']['all'])} over all"
+          + (f" (in-sample: {report['in_sample']})" if report["in_sample"] else ""))  # fmt: skip
+
+
 HELDOUT_DEFAULT_NETS = ("control", "input_gvf", "latent_gvf", "windowed_latent_gvf")
 
 
-def _frozen_nets(args: argparse.Namespace, config: Config, nets: list[str]) -> list[str]:
+def _frozen_nets(
+    args: argparse.Namespace, config: Config, nets: list[str], pids: list[str]
+) -> tuple[list[str], list[str]]:
     """The nets ``--protocol frozen`` decides with: ``--nets`` if given, else every net the ``--init``
     model holds; the model is read and checked against ``config`` here (montage, shaping, and the
-    deployed net's ``policy.members``), before any data are loaded."""
+    deployed net's ``policy.members``), before any data are loaded.
+    Also the participants of ``pids`` the model was trained on (its header's ``participants``, of the
+    same dataset): refused unless ``--allow-in-sample``."""
     import dataclasses
 
     from exo_daemon.model import check_compatible, check_members, load_model
@@ -411,6 +399,23 @@ def _frozen_nets(args: argparse.Namespace, config: Config, nets: list[str]) -> l
         raise sources.SourceError("--protocol frozen needs --init MODEL")
     model = load_model(args.init)
     check_compatible(model, config)
+    trained = {str(p) for p in model.header.get("participants", [])}
+    same_data = model.trained_on in ("", args.dataset)
+    in_sample = [p for p in pids if p in trained] if same_data else []
+    if in_sample and not args.allow_in_sample:
+        many = len(in_sample) > 1
+        raise sources.SourceError(
+            f"--protocol frozen: model {model.path} was trained on participant{'s' if many else ''} "
+            f"{', '.join(in_sample)}: not held out (--allow-in-sample scores {'them' if many else 'it'}, "
+            "marked in-sample)"
+        )
+    nets = _model_nets(args, model, nets)
+    deployed = deployed_net(nets, config.policy.net)  # as each participant's task will deploy it
+    check_members(model, dataclasses.replace(config, policy=dataclasses.replace(config.policy, net=deployed)))  # type: ignore[arg-type]
+    return nets, in_sample
+
+
+def _model_nets(args: argparse.Namespace, model: Model, nets: list[str]) -> list[str]:
     held = [n for n in model.header.get("nets", []) if n in ALL_NETS]
     if args.nets == ",".join(ALL_NETS):  # not given
         if not held:
@@ -422,8 +427,6 @@ def _frozen_nets(args: argparse.Namespace, config: Config, nets: list[str]) -> l
             f"--nets: model {model.path} holds no {missing} net (it has {held}); leave --nets out to "
             "decide with the model's own nets"
         )
-    deployed = deployed_net(nets, config.policy.net)  # as each participant's task will deploy it
-    check_members(model, dataclasses.replace(config, policy=dataclasses.replace(config.policy, net=deployed)))  # type: ignore[arg-type]
     return nets
 
 
@@ -448,9 +451,10 @@ def _run_heldout(
         print(f"exo-daemon eval: --protocol {args.protocol} runs one pipeline; drop {variant.VARIANT_NETS}",
               file=sys.stderr)  # fmt: skip
         return 2
+    in_sample: list[str] = []
     if args.protocol == "frozen":
         try:
-            nets = _frozen_nets(args, config, nets)
+            nets, in_sample = _frozen_nets(args, config, nets, pids)
         except (sources.SourceError, ModelError) as err:
             print(f"exo-daemon eval: {err}", file=sys.stderr)
             return 2
@@ -464,7 +468,7 @@ def _run_heldout(
         args.protocol, config, args.dataset, data, pids, nets, args.seeds, out, args.max_steps,
         args.montage or "full", args.scenario, args.init or "", args.lopo_pool,
     )  # fmt: skip
-    started, commit = time.monotonic(), _git_commit()
+    started, commit = time.monotonic(), git_commit()
     results, failures, stage_wall = run_heldout(tasks, min(args.jobs, len(tasks)), args.scheduler)
     for key, why in failures.items():
         print(f"exo-daemon eval: participant {key} failed: {why}", file=sys.stderr)
@@ -479,7 +483,10 @@ def _run_heldout(
         "code_commit": commit,
         "wall_s": round(time.monotonic() - started, 1),
     }  # fmt: skip
-    report = build_heldout_report(args.protocol, results, args.dataset, config.terrains, nets, deployed, meta)
+    report = build_heldout_report(
+        args.protocol, results, args.dataset, config.terrains, nets, deployed, meta,
+        args.development, in_sample,
+    )  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.json").write_text(to_json(report), encoding="utf-8")
     (out / "report.md").write_text(render_heldout_markdown(report), encoding="utf-8")
@@ -493,5 +500,6 @@ def _run_heldout(
               f"{100 * e['balanced_accuracy']['mean']:.1f} %, steady state {100 * e['steady_state_accuracy']['mean']:.1f} %)")  # fmt: skip
     if not report["baselines"]:
         print(NO_BASELINES.get(args.protocol, "no baselines in this run"))
+    _print_changes(report)
     print(f"wrote {out / 'report.json'} and {out / 'report.md'} in {meta['wall_s']} s")
     return 1 if failures else 0
