@@ -387,10 +387,13 @@ def _frozen_nets(
     args: argparse.Namespace, config: Config, nets: list[str], pids: list[str]
 ) -> tuple[list[str], list[str]]:
     """The nets ``--protocol frozen`` decides with: ``--nets`` if given, else every net the ``--init``
-    model holds; the model is read and checked against ``config`` here, before any data are loaded.
+    model holds; the model is read and checked against ``config`` here (montage, shaping, and the
+    deployed net's ``policy.members``), before any data are loaded.
     Also the participants of ``pids`` the model was trained on (its header's ``participants``, of the
     same dataset): refused unless ``--allow-in-sample``."""
-    from exo_daemon.model import check_compatible, load_model
+    import dataclasses
+
+    from exo_daemon.model import check_compatible, check_members, load_model
 
     if not args.init:
         raise sources.SourceError("--protocol frozen needs --init MODEL")
@@ -406,7 +409,10 @@ def _frozen_nets(
             f"{', '.join(in_sample)}: not held out (--allow-in-sample scores {'them' if many else 'it'}, "
             "marked in-sample)"
         )
-    return _model_nets(args, model, nets), in_sample
+    nets = _model_nets(args, model, nets)
+    deployed = deployed_net(nets, config.policy.net)  # as each participant's task will deploy it
+    check_members(model, dataclasses.replace(config, policy=dataclasses.replace(config.policy, net=deployed)))  # type: ignore[arg-type]
+    return nets, in_sample
 
 
 def _model_nets(args: argparse.Namespace, model: Model, nets: list[str]) -> list[str]:
@@ -414,7 +420,7 @@ def _model_nets(args: argparse.Namespace, model: Model, nets: list[str]) -> list
     if args.nets == ",".join(ALL_NETS):  # not given
         if not held:
             raise ModelError(f"model {model.path}: holds no policy net")
-        return held
+        nets = held
     missing = [n for n in nets if n not in held]
     if missing:
         raise sources.SourceError(
