@@ -1,50 +1,135 @@
-"""Build an int8 net from a float policy net: calibration, scales, rounding (docs/method.md §4).
+"""The int8 scheme of the policy nets, and its build from a float net (docs/method.md §4).
 
-:mod:`.int8` states the arithmetic the built net runs; this module chooses its numbers on calibration
-rows (the replay buffer). Input column ``j`` of a segment (signals, predictions) has the step
-``s_j = 1.2·max(pos_j / (255 − k), neg_j / k)`` over its calibration range ``[−neg_j, pos_j]`` (20 %
-headroom), the segment one code offset ``k``: 0 for non-negative data, else just enough codes below zero
-for its most negative column. Post-ReLU channel ``i`` has ``t_i = 1.2·max(z_i) / 255`` and offset 0 (a
-channel silent on every row borrows its layer's largest step). Then, per layer:
+Run (:mod:`.int8`). An input segment (signals, predictions) with column steps ``s_j`` and code offset
+``k`` is coded
 
-    a_i = max_j |W_ij·s_j| / 127,    Wq_ij = rint(W_ij·s_j / a_i),
-    Bq_i = rint((W_i·x̄ + b_i) / a_i − Σ_j Wq_ij·c̄_j),    M_i / 2^sh ≈ a_i / t_i,
+    (1)  c_j = clamp(⌊x_j·(1/s_j) + k + ½⌋, 0, 255),    q_j = c_j − 128 (int8),    x_j ≈ s_j·(c_j − k).
 
-with ``x̄`` the float net's mean input to the layer and ``c̄`` the int8 chain's own mean input codes: the
-bias correction of Nagel et al. 2019 ("Data-free quantization", empirical form), which takes the mean
-rounding error of weights, offsets and earlier layers out of each pre-activation. ``M_i < 2^22`` and one
-shift ``sh ≤ 40`` per layer; with ``|Bq| ≤ 2^30`` that keeps ``|acc·M| + 2^(sh−1) < 2^53``, so the float64
-registers of :mod:`.int8` are exact by construction. What each choice buys, and GPTQ rounding (measured,
-dropped): docs/method.md §4. A build keeps its :class:`Calibration`, so :func:`quantize` re-quantizes new
-weights of the same net with no pass over data (the learner's frequent rebuilds); :class:`CalibrationRun`
-gives :func:`calibrate`'s result in bounded steps, so the rebuilds inside the real-time loop recalibrate
-without one tick paying for a whole pass over the rows.
+A layer holds int8 weights ``Wq``, int32 biases ``Bq`` and accumulator scales ``a`` on the codes ``c`` of
+its input (the signals', or the previous layer's; the predictions' codes are appended where the net joins
+them). A hidden layer requantizes with a fixed-point multiplier ``M_i`` and one shift ``sh``, its clamp
+at code 0 (real 0) being the ReLU; the last layer gives float32 logits:
+
+    (2)  acc_i = Σ_j Wq_ij·c_j + Bq_i = Σ_j Wq_ij·q_j + (Bq_i + 128·Σ_j Wq_ij)    (int32),    z_i ≈ a_i·acc_i,
+    (3)  c'_i = clamp(⌊(acc_i·M_i + 2^(sh−1)) / 2^sh⌋, 0, 255),    (4)  logit_i = float32(acc_i)·float32(a_i).
+
+Build, on calibration rows (the replay buffer). Over a column's range ``[−neg_j, pos_j]`` and a hidden
+channel's largest output ``max z_i`` (20 % headroom; a step of 0 becomes 1/255, a channel silent on
+every row borrows its layer's largest), a segment's offset is just enough codes below zero for its most
+negative column:
+
+    (5)  k = min(⌈255·max_j neg_j / (neg_j + pos_j)⌉, 254),    s_j = 1.2·max(pos_j / (255 − k), neg_j / k),
+         t_i = 1.2·max z_i / 255    (a hidden layer's output steps: the next layer's input steps).
+
+Per layer, on its input steps ``s``, with ``x̄`` the float net's mean input and ``c̄`` the int8 chain's
+own mean input codes on the rows (the empirical bias correction of Nagel et al. 2019: it takes the mean
+rounding error of weights, offsets and earlier layers out of each pre-activation):
+
+    (6)  a_i = max_j |W_ij·s_j| / 127,    Wq_ij = rint(W_ij·s_j / a_i)    (a zero row: a_i = 1/127),
+    (7)  Bq_i = clamp(rint((W_i·x̄ + b_i) / a_i − Σ_j Wq_ij·c̄_j), −2^30, 2^30),
+    (8)  sh = min(40, max(1, 21 − ⌊log2 max_i(a_i / t_i)⌋)),    M_i = min(rint(2^sh·a_i / t_i), 2^22 − 1).
+
+``rint`` rounds half to even. Exactness: a :class:`Layer` is refused unless ``Σ_j |Wq_ij|·255 + |Bq_i|
+< 2^31`` (no int32 overflow in (2)) and, hidden, that bound times ``M_i`` plus ``2^(sh−1)`` is below
+``2^53``; (7) and (8) keep both for any layer of fewer than 33 000 inputs. So float64 carries (2)
+exactly (NumPy has no int8 × int8 → int32 kernel; BLAS sums integers below 2^53 exactly in any order),
+and (3) equals ``⌊acc·(M·2^−sh) + ½⌋`` in float64, exact too (an integer below 2^53 times a power of two).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
-from dataclasses import dataclass
+from collections.abc import Generator
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import torch
 from numpy.typing import NDArray
 
 from .nets import NET_KINDS, PolicyNet, prediction_layer
 
 ArrayDict = dict[str, NDArray[Any]]
 FloatArray = NDArray[np.float64]
-F = FloatArray  # short, for signatures
 CODES, QMAX, M_BITS = 255, 127, 22  # codes c in 0..255 (int8 q = c − 128); weights ±127; M < 2**22
 EXACT, HEADROOM, BIAS_LIMIT = 2**53, 1.2, 2**30  # float64 holds every integer below EXACT
-EXACT32 = 2**24  # float32 holds every integer below EXACT32
+
+
+def read_only(a: NDArray[Any]) -> NDArray[Any]:
+    """``a`` as an array that cannot be written (a view where ``a`` is one already, else a copy)."""
+    out = np.asarray(a).view()
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class Layer:
+    """One int8 layer, eqs. (2)-(4): ``weight_q`` int8 ``[out, in]``, ``bias_q`` int32 ``[out]``,
+    ``acc_scale`` ``a``; a hidden layer's ``multiplier`` ``M`` (int64) and ``shift`` (the last layer: None
+    and 0). Checked on construction (ValueError; module docstring, exactness), read-only."""
+
+    weight_q: NDArray[np.int8]
+    bias_q: NDArray[np.int32]
+    acc_scale: FloatArray
+    multiplier: NDArray[np.int64] | None = None
+    shift: int = 0
+    w: FloatArray = field(init=False, repr=False)  # Wq, Bq and M·2^−sh in float64
+    b: FloatArray = field(init=False, repr=False)
+    m: FloatArray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        wq, bq, mult, sh = self.weight_q, self.bias_q, self.multiplier, self.shift
+        if wq.dtype != np.int8 or bq.dtype != np.int32 or wq.ndim != 2 or bq.shape != (len(wq),):
+            raise ValueError("weight_q must be int8 [out, in] and bias_q int32 [out]")
+        if self.acc_scale.shape != bq.shape:
+            raise ValueError("acc_scale must be one scale per output")
+        w, b = read_only(wq.astype(np.float64)), read_only(bq.astype(np.float64))
+        bound = 128 * CODES * wq.shape[1] + float(np.abs(b).max(initial=0.0))  # >= every |acc_i|
+        if bound >= 2**31:
+            raise ValueError("the int32 accumulator could overflow")
+        malformed = mult is not None and (mult.shape != bq.shape or mult.dtype != np.int64)
+        if malformed or (mult is not None and not 0 <= mult.min() <= mult.max() < 2**M_BITS):
+            raise ValueError("malformed fixed-point multiplier")
+        if mult is not None and (not 1 <= sh < 62 or bound * float(mult.max()) + 2.0 ** (sh - 1) >= EXACT):
+            raise ValueError("malformed shift, or float64 registers would not be exact")  # ^ rounds up only
+        m = read_only(mult * 2.0**-sh if mult is not None else np.zeros(0))
+        for name, v in (("w", w), ("b", b), ("m", m), ("weight_q", wq), ("bias_q", bq), ("multiplier", mult)):
+            object.__setattr__(self, name, read_only(v) if v is not None else None)
+        object.__setattr__(self, "acc_scale", read_only(self.acc_scale))
+
+    @classmethod
+    def from_arrays(cls, arrays: ArrayDict, i: int, hidden: bool) -> Layer:
+        """Layer ``i`` of a net's arrays (:func:`quantize`); KeyError if one is missing, ValueError (naming
+        the layer) if malformed."""
+        at = f"layer{i}/"
+        mult, shift = (arrays[f"{at}multiplier"], int(arrays[f"{at}shift"][0])) if hidden else (None, 0)
+        try:
+            return cls(arrays[f"{at}weight_q"], arrays[f"{at}bias_q"], arrays[f"{at}acc_scale"], mult, shift)
+        except ValueError as err:
+            raise ValueError(f"layer{i}: {err}") from None
+
+    def arrays(self, i: int) -> ArrayDict:
+        """This layer's arrays as layer ``i`` of a net's (the format :meth:`from_arrays` reads)."""
+        a: ArrayDict = {"weight_q": self.weight_q, "bias_q": self.bias_q, "acc_scale": self.acc_scale}
+        if self.multiplier is None:
+            a["dequant"] = self.acc_scale.astype(np.float32)
+        else:
+            a["multiplier"], a["shift"] = self.multiplier, np.array([self.shift], dtype=np.int64)
+        return {f"layer{i}/{k}": v for k, v in a.items()}
+
+    def acc(self, codes: FloatArray) -> FloatArray:
+        """Eq. (2) on codes ``[in]`` or ``[N, in]``, in float64 (exact)."""
+        return codes @ self.w.T + self.b
+
+    def requantize(self, acc: FloatArray) -> FloatArray:
+        """Eq. (3) as ``clamp(⌊acc·(M·2^−sh) + ½⌋, 0, 255)`` in float64 (exact; a hidden layer)."""
+        return clamp_codes(np.floor(acc * self.m + 0.5))
 
 
 @dataclass(frozen=True, slots=True)
 class Calibration:
     """What a build measured on its calibration rows: the input segments' offsets and steps, the hidden
-    layers' output steps, and per layer the mean float input and the mean int8-chain input code."""
+    layers' output steps ``t``, and per layer the mean float input ``x̄`` and mean int8 input code ``c̄``."""
 
     kind: str
     offsets: tuple[int, int]  # signals k, predictions k
@@ -62,33 +147,29 @@ def check_rows(name: str, a: NDArray[Any], n: int, batch: bool) -> None:
 
 
 def finite_rows(
-    signals: NDArray[Any], predictions: NDArray[Any], n_s: int, n_p: int, what: str = "", min_n: int = 0
+    signals: NDArray[Any], predictions: NDArray[Any], n_s: int, n_p: int
 ) -> tuple[FloatArray, FloatArray]:
-    """Both as float64 ``[N, n_s]`` and ``[N, n_p]`` of one ``N >= min_n``, finite; else ValueError."""
+    """Both as float64 ``[N, n_s]`` and ``[N, n_p]`` of one ``N``, finite; else ValueError."""
     sig, pred = np.asarray(signals, dtype=np.float64), np.asarray(predictions, dtype=np.float64)
-    check_rows(f"{what}signals", sig, n_s, batch=True)
-    check_rows(f"{what}predictions", pred, n_p, batch=True)
-    if not min_n <= len(sig) == len(pred) or not (np.isfinite(sig).all() and np.isfinite(pred).all()):
-        raise ValueError(f"need N >= {min_n} finite {what}rows of both; got {len(sig)} and {len(pred)}")
+    check_rows("signals", sig, n_s, batch=True)
+    check_rows("predictions", pred, n_p, batch=True)
+    if len(sig) != len(pred) or not (np.isfinite(sig).all() and np.isfinite(pred).all()):
+        raise ValueError(f"need finite rows of both, as many; got {len(sig)} and {len(pred)}")
     return sig, pred
 
 
-def input_codes(x: FloatArray, inv_step: FloatArray, k: int, out: FloatArray | None = None) -> FloatArray:
-    """``c = clamp(⌊x·(1/s) + (k + ½)⌋, 0, 255)``, in this order of float operations (both int8 paths);
-    into ``out`` (``x``'s shape) if given."""
-    c = np.multiply(x, inv_step, out=out)
-    c += k + 0.5
-    np.floor(c, out=c)
-    return np.clip(c, 0, CODES, out=c)
+def input_codes(x: FloatArray, inv_step: FloatArray, k: int) -> FloatArray:
+    """Eq. (1): ``clamp(⌊x·(1/s) + (k + ½)⌋, 0, 255)`` as floats, in this order of float operations."""
+    return clamp_codes(np.floor(x * inv_step + (k + 0.5)))
 
 
-def input_grid(x: FloatArray) -> tuple[int, FloatArray]:
-    """``(k, s)`` of one input segment from its calibration rows (module docstring)."""
-    return grid_of_range(x.min(axis=0), x.max(axis=0))
+def clamp_codes(x: FloatArray) -> FloatArray:
+    """``clamp(x, 0, 255)`` of finite ``x``, in place (``np.clip`` costs twice as much on small rows)."""
+    return np.minimum(np.maximum(x, 0.0, out=x), float(CODES), out=x)
 
 
 def grid_of_range(lo: FloatArray, hi: FloatArray) -> tuple[int, FloatArray]:
-    """``(k, s)`` of one input segment whose columns range over ``[lo_j, hi_j]`` (module docstring)."""
+    """Eq. (5): ``(k, s)`` of one input segment whose columns range over ``[lo_j, hi_j]``."""
     neg, pos = np.maximum(-lo, 0.0), np.maximum(hi, 0.0)
     span = neg + pos
     frac = np.divide(neg, span, out=np.zeros_like(span), where=span > 0)
@@ -97,191 +178,82 @@ def grid_of_range(lo: FloatArray, hi: FloatArray) -> tuple[int, FloatArray]:
     return k, np.where(step > 0, step, 1.0 / CODES)
 
 
-def _weight_codes(w: F, step: F) -> tuple[F, F]:
-    """``(Wq, a)`` of one layer on input steps ``step``: ``a_i = max_j |W_ij·s_j| / 127``,
-    ``Wq_ij = rint(W_ij·s_j / a_i)`` (``Wq`` as floats)."""
+def _weight_codes(w: FloatArray, step: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Eq. (6): ``(Wq, a)`` of one layer on input steps ``step`` (``Wq`` as floats)."""
     w_eff = w * step
-    scale = np.maximum(w_eff.max(axis=1), -w_eff.min(axis=1))  # max_j |W_ij·s_j| without an |·| pass
-    scale /= QMAX
-    if not scale.all():  # a row of zeros
-        scale[scale == 0] = 1.0 / QMAX
-    np.divide(w_eff, scale[:, None], out=w_eff)
-    return np.rint(w_eff, out=w_eff), scale
+    scale = np.abs(w_eff).max(axis=1) / QMAX
+    scale[scale == 0] = 1.0 / QMAX
+    return np.rint(w_eff / scale[:, None]), scale
 
 
-def sum_dtype(wq: F, bq: F | None = None) -> type[np.float32] | type[np.float64]:
-    """The dtype that holds every partial sum of ``Σ_j Wq_ij·c_j (+ Bq_i)`` over codes ``c`` in 0..255
-    exactly: float32 where ``Σ_j |Wq_ij|·255 (+ |Bq_i|) < 2^24`` in every row, else float64 (``Wq``,
-    ``Bq`` as floats: integers below 2^53, so the bound itself is exact)."""
-    bound = np.abs(wq).sum(axis=1) * CODES
-    if bq is not None:
-        bound += np.abs(bq)
-    return np.float32 if float(bound.max(initial=0.0)) < EXACT32 else np.float64
-
-
-def _hidden_step(top: F) -> F:
-    """``t_i = 1.2·max(z_i) / 255`` from a hidden layer's per-channel maxima (a silent channel borrows
-    the layer's largest)."""
-    return np.where(top > 0, top, float(top.max()) or 1.0) * (HEADROOM / CODES)
-
-
-def _next_codes(acc: NDArray[np.int64], mult: NDArray[np.int64], sh: int) -> F:
-    """``c' = clamp(⌊(acc·M + 2^(sh−1)) / 2^sh⌋, 0, 255)`` (:mod:`.int8`), as floats."""
-    return np.clip((acc * mult + (1 << (sh - 1))) >> sh, 0, CODES).astype(np.float64)
-
-
-def _layer(
-    w: F, b: F, step: F, x_mean: F, c_mean: F, out: F | None
-) -> tuple[F, F, F, NDArray[np.int64], int]:
-    """``(Wq, Bq, a, M, sh)`` of one layer (``Wq``, ``Bq`` as floats; ``M``, ``sh`` only for a hidden
-    layer, whose output steps are ``out``)."""
+def _layer(w: FloatArray, b: FloatArray, step: FloatArray, x_mean: FloatArray, c_mean: FloatArray,
+           out: FloatArray | None) -> Layer:  # fmt: skip
+    """Eqs. (6)-(8): one layer on input steps ``step``; ``out``: a hidden layer's output steps ``t``."""
     wq, scale = _weight_codes(w, step)
-    bq = w @ x_mean
-    bq += b
-    bq /= scale
-    bq -= wq @ c_mean
-    np.rint(bq, out=bq)
-    np.minimum(bq, BIAS_LIMIT, out=bq)
-    np.maximum(bq, -BIAS_LIMIT, out=bq)  # the clamp to ±BIAS_LIMIT, in place
+    bq = np.clip(np.rint((w @ x_mean + b) / scale - wq @ c_mean), -BIAS_LIMIT, BIAS_LIMIT)
     if out is None:
-        return wq, bq, scale, np.zeros(0, dtype=np.int64), 0
+        return Layer(wq.astype(np.int8), bq.astype(np.int32), scale)
     ratio = scale / out
     sh = min(40, max(1, M_BITS - 1 - math.floor(math.log2(float(ratio.max())))))  # largest M: [2^21, 2^22)
-    return wq, bq, scale, np.minimum(np.rint(ratio * 2.0**sh), 2**M_BITS - 1).astype(np.int64), sh
+    mult = np.minimum(np.rint(ratio * 2.0**sh), 2**M_BITS - 1).astype(np.int64)
+    return Layer(wq.astype(np.int8), bq.astype(np.int32), scale, mult, sh)
 
 
-def _layer_weights(m: torch.nn.Linear) -> tuple[FloatArray, FloatArray]:
-    """One layer's ``(W, b)`` as float64 copies (exact; NumPy's conversion costs less than torch's)."""
-    return m.weight.detach().numpy().astype(np.float64), m.bias.detach().numpy().astype(np.float64)
+def _hidden_step(top: FloatArray) -> FloatArray:
+    """Eq. (5): ``t`` from a hidden layer's per-channel maxima (a silent channel borrows the largest)."""
+    return np.where(top > 0, top, float(top.max()) or 1.0) * (HEADROOM / CODES)
 
 
 def _weights(net: PolicyNet) -> list[tuple[FloatArray, FloatArray]]:
     """Every layer's ``(W, b)`` as float64 copies."""
-    return [_layer_weights(m) for m in net.linear_layers()]
+    return [(m.weight.detach().numpy().astype(np.float64), m.bias.detach().numpy().astype(np.float64))
+            for m in net.linear_layers()]  # fmt: skip
 
 
 def calibrate(
     net: PolicyNet, signals: NDArray[np.floating], predictions: NDArray[np.floating]
 ) -> Calibration:
     """Measure ``net``'s grids and mean inputs on rows ``[N, n_signals]`` and ``[N, n_predictions]``."""
-    sig, pred = finite_rows(signals, predictions, net.n_signals, net.n_predictions, "calib_", min_n=1)
-    (s_k, s_step), (p_k, p_step) = input_grid(sig), input_grid(pred) if net.n_predictions else (0, np.ones(0))
-    pc, xf, xc = input_codes(pred, 1.0 / p_step, p_k), sig, input_codes(sig, 1.0 / s_step, s_k)
-    step, join, layers, hidden, means, codes = s_step, prediction_layer(net), _weights(net), [], [], []
-    for i, (w, b) in enumerate(layers):
-        if i == join:
-            xf, xc, step = np.hstack((xf, pred)), np.hstack((xc, pc)), np.concatenate((step, p_step))
-        means.append(xf.mean(axis=0))
-        codes.append(xc.mean(axis=0))
-        if i == len(layers) - 1:
-            break
-        xf = np.maximum(xf @ w.T + b, 0.0)
-        hidden.append(_hidden_step(xf.max(axis=0)))
-        wq, bq, _, mult, sh = _layer(w, b, step, means[i], codes[i], hidden[i])
-        acc = (xc @ wq.T + bq).astype(np.int64)  # integers < 2^31: exact in float64
-        xc, step = _next_codes(acc, mult, sh), hidden[i]
-    return Calibration(net.kind, (s_k, p_k), s_step, p_step, tuple(hidden), tuple(means), tuple(codes))
+    return CalibrationRun(net, signals, predictions, chunk=max(1, np.size(signals))).run()  # one chunk
 
 
 class CalibrationRun:
     """:func:`calibrate` in bounded steps, for the rebuilds inside the real-time loop (docs/method.md §4).
 
-    Started from a snapshot of ``net``'s weights and ``N`` rows, cut into ``K = ⌈N / chunk⌉`` chunks
-    ``R_1 … R_K`` of nearly equal size (at most ``chunk`` rows). Each :meth:`advance` does one of
-    ``2K + L − 1`` steps (``L`` layers), each bounded by ``chunk`` rows of one pass over the wide input or
-    by one small layer on all ``N`` rows, whatever ``N`` is:
-
-    - float pass, chunk ``R_j`` (steps 1 … K): its rows are copied (so a copy of all rows is never one
-      tick's work), then, with ``x_0`` the net's input, ``x_{i+1} = max(W_i·x_i + b_i, 0)`` and the
-      predictions appended where the net joins them, per column
-
-          lo ← min(lo, min_{r∈R_j} x_{0,r}),   hi ← max(hi, max_r x_{0,r}),   S_i ← S_i + Σ_r x_{i,r},
-          top_i ← max(top_i, max_r x_{i+1,r})   (inputs; every layer's input; hidden outputs).
-
-      After ``R_K``: the grids ``(k, s)`` of the ranges ``[lo, hi]`` (module docstring), ``x̄_i = S_i / N``,
-      ``t_i = 1.2·top_i / 255``, and layer 0's ``Wq_0``, which needs the grid only.
-    - int8 pass over layer 0, chunk ``R_j`` (steps K + 1 … 2K): the input codes ``c_{0,r}`` (:func:`input_codes`),
-
-          C_0 ← C_0 + Σ_r c_{0,r},    P_r = Wq_0·c_{0,r}   (kept: N × 64 on the deployed net).
-
-      Layer 0 is the wide one (600 inputs on the deployed net); after it the rows are small.
-    - one step per hidden layer ``i`` (steps 2K + 1 … 2K + L − 1): ``c̄_i`` (``C_0 / N`` for layer 0) gives
-      ``Bq_i`` and ``M_i``, then ``acc_{i,r}`` (``P_r + Bq_0`` for layer 0) and the next codes
-      ``c_{i+1,r}`` of all rows, as :func:`calibrate` runs the chain; the last step returns the result.
-
-    The result is :func:`calibrate`'s on the weights and the rows as copied (a row of the caller's arrays
-    may change until its chunk is copied, as the live replay buffer's do; the result is a calibration on a
-    uniform sample of the stream all the same), bit for bit as far as the arithmetic allows: min and
-    max are exact in any order; ``C_0``, ``P_r`` and ``acc`` are integers below 2^53, exact in float64; each
-    ``S_i`` is reduced with the running sum as its first row, the sequential row order of the one-shot's
-    ``mean`` along axis 0. Only a float product ``W_i·x_i`` could differ in its last bit, where BLAS sums a
-    row in another order for another number of rows (OpenBLAS here does for chunks of 1 or 7 rows, not for
-    64 or more: tests/policy/test_policy_calibration_run.py); then a step or mean moves by an ulp, and a
-    value exactly on a rounding boundary could move by one code. Pure: no clock, no thread; the caller
-    decides when to advance.
+    A one-shot calibration of the deployed net on 1000 rows costs about 10 ms of CPU, twice the tick
+    budget with learning (p99 ≤ 5 ms); cut into steps, none exceeds about 1.5 ms. The ``N`` rows are cut
+    into ``K = ⌈N / chunk⌉`` chunks of nearly equal size, and :meth:`advance` does one of ``2K + L − 1``
+    steps (``L`` layers): K of the float pass (a chunk's rows are copied, then run through every float
+    layer), K of the int8 pass through the wide first layer (a chunk's input codes and ``Wq_0·c``), then
+    one per hidden layer (its :class:`Layer` and the next codes of all rows). The result is
+    :func:`calibrate`'s on the weights at the start and the rows as copied: a row of the caller's arrays
+    may change until its chunk is copied, as the live replay buffer's do. Min, max and integer sums are
+    exact in any order, and each mean sums the rows in order, as one pass does; only a BLAS product over
+    another row count could differ in its last bit. Pure: no clock, no thread.
     """
 
-    __slots__ = ("_bounds", "_c0", "_codes", "_csum", "_done", "_grids", "_hi", "_hidden", "_join", "_layers",
-                 "_lo", "_means", "_n_p", "_n_s", "_p", "_pred", "_sig", "_src", "_step", "_top", "_wq0", "_x",
-                 "_xc", "_xp", "_z", "kind")  # fmt: skip
-
-    def __init__(
-        self,
-        net: PolicyNet,
-        signals: NDArray[np.floating],
-        predictions: NDArray[np.floating],
-        chunk: int,
-        recycle: CalibrationRun | None = None,
-    ) -> None:
+    def __init__(self, net: PolicyNet, signals: NDArray[np.floating], predictions: NDArray[np.floating],
+                 chunk: int, recycle: CalibrationRun | None = None) -> None:  # fmt: skip
         """Snapshot ``net``'s weights; the rows ``[N, n_signals]``, ``[N, n_predictions]`` (N >= 1) are
-        copied chunk by chunk in the float pass (class docstring), so the caller keeps them until then.
-
-        ``recycle``: a finished run, never used again, whose arrays this one may take over where shapes
-        agree (first-touch page faults on fresh arrays cost about as much as copying the rows)."""
+        copied chunk by chunk in the float pass, so the caller keeps them until then. ``recycle`` is
+        accepted and unused (each run allocates its own arrays)."""
         sig, pred = np.asarray(signals), np.asarray(predictions)
         check_rows("calib_signals", sig, net.n_signals, batch=True)
         check_rows("calib_predictions", pred, net.n_predictions, batch=True)
         n = len(sig)
         if not 1 <= n == len(pred) or chunk < 1:
             raise ValueError(f"need N >= 1 rows of both and chunk >= 1; got {n}, {len(pred)} and {chunk}")
-        old = recycle if recycle is not None and recycle.done else None
-        self.kind, self._src = net.kind, (sig, pred)
-        self._sig: NDArray[Any] = _like(sig, old._sig if old else None)
-        self._pred: NDArray[Any] = _like(pred, old._pred if old else None)
-        self._n_s, self._n_p, self._join = net.n_signals, net.n_predictions, prediction_layer(net)
-        self._layers = _weights(net)  # float64 copies: the snapshot the result belongs to
         k = -(-n // chunk)
+        self.kind, self._layers = net.kind, _weights(net)
         self._bounds = [n * j // k for j in range(k + 1)]
-        width = -(-n // k)  # the widest chunk: sizes are ⌊N/K⌋ or ⌈N/K⌉ <= chunk
-        # per layer its float input rows of one chunk, after row 0: the running sum S_i
-        self._x: list[FloatArray] = [
-            _empty((width + 1, w.shape[1]), old._x[i] if old else None)
-            for i, (w, _) in enumerate(self._layers)
-        ]
-        for x in self._x:
-            x[0] = 0.0
-        self._xp = np.zeros((width, self._n_p))  # the predictions of one chunk where no layer takes them
-        # scratch of one chunk: each hidden layer's output, the first layer's input codes
-        self._z: list[FloatArray] = [
-            _empty((width, w.shape[0]), old._z[i] if old else None)
-            for i, (w, _) in enumerate(self._layers[:-1])
-        ]
-        self._c0: FloatArray = _empty((width, self._layers[0][0].shape[1]), old._c0 if old else None)
-        # P_r = Wq_0·c_{0,r}: every row is set in the int8 pass
-        self._p: FloatArray = _empty((n, self._layers[0][0].shape[0]), old._p if old else None)
-        self._top = [np.zeros(w.shape[0]) for w, _ in self._layers[:-1]]
-        self._lo, self._hi = np.full(self._n_s + self._n_p, np.inf), np.full(self._n_s + self._n_p, -np.inf)
-        self._csum = np.zeros(self._layers[0][0].shape[1])
-        self._step, self._wq0, self._xc = 0, np.zeros(0), np.zeros(0)
+        self._sig: FloatArray = np.empty(sig.shape)  # the rows as copied, in float64
+        self._pred: FloatArray = np.empty(pred.shape)
+        self._run = self._steps(sig, pred, prediction_layer(net))
         self._done: Calibration | None = None
-        self._grids: tuple[tuple[int, FloatArray], tuple[int, FloatArray]] = ((0, np.ones(0)),) * 2
-        self._means: list[FloatArray] = []
-        self._hidden: list[FloatArray] = []
-        self._codes: list[FloatArray] = []
 
     @property
     def steps(self) -> int:
-        """How many :meth:`advance` calls the whole calibration takes (``2K + L − 1``, at least ``2K + 1``)."""
+        """How many :meth:`advance` calls the whole run takes (``2K + L − 1``, at least ``2K + 1``)."""
         return 2 * (len(self._bounds) - 1) + max(1, len(self._layers) - 1)
 
     @property
@@ -291,134 +263,73 @@ class CalibrationRun:
 
     def run(self) -> Calibration:
         """Every remaining step at once."""
-        while (cal := self.advance()) is None:
-            pass
-        return cal
-
-    def advance(self) -> Calibration | None:
-        """One step (class docstring): the :class:`Calibration` after the last (and on any later call),
-        else None. ValueError on a non-finite row (met in the float pass)."""
-        if self._done is not None:
-            return self._done
-        k, j = len(self._bounds) - 1, self._step
-        if j < k:
-            self._float_chunk(self._bounds[j], self._bounds[j + 1], last=j == k - 1)
-        elif j < 2 * k:
-            self._int_chunk(self._bounds[j - k], self._bounds[j - k + 1])
-        else:
-            self._done = self._chain(j - 2 * k)
-        self._step += 1
+        while self._done is None:
+            self._next()
         return self._done
 
-    def _inputs(self, lo: int, hi: int) -> tuple[FloatArray, FloatArray]:
-        """Chunk rows ``lo:hi`` as float64 (as :func:`finite_rows` converts them), written into the first
-        layer's input buffer and, for the predictions, the joining layer's."""
-        c = hi - lo
-        sig = self._x[0][1 : c + 1, : self._n_s]
-        pred = self._x[self._join][1 : c + 1, -self._n_p :] if self._join >= 0 else self._xp[:c]
-        np.copyto(sig, self._sig[lo:hi])
-        np.copyto(pred, self._pred[lo:hi])
-        return sig, pred
+    def advance(self) -> Calibration | None:
+        """One step: the :class:`Calibration` after the last (and on any later call), else None.
+        ValueError on a non-finite row (met in the float pass)."""
+        if self._done is None:
+            self._next()
+        return self._done
 
-    def _float_chunk(self, lo: int, hi: int, last: bool) -> None:
-        c, n_s = hi - lo, self._n_s
-        self._sig[lo:hi], self._pred[lo:hi] = self._src[0][lo:hi], self._src[1][lo:hi]
-        sig, pred = self._inputs(lo, hi)
-        # a column's min and max are finite iff all its values are (NaN propagates through both)
-        ranges = [(part, seg.min(axis=0), seg.max(axis=0)) for part, seg in ((slice(0, n_s), sig),
-                  (slice(n_s, None), pred)) if seg.size]  # fmt: skip
-        if not all(np.isfinite(a).all() for _, lo_, hi_ in ranges for a in (lo_, hi_)):
-            raise ValueError(f"calibration rows {lo}..{hi - 1} hold non-finite values")
-        for part, lo_, hi_ in ranges:
-            np.minimum(self._lo[part], lo_, out=self._lo[part])
-            np.maximum(self._hi[part], hi_, out=self._hi[part])
-        for i, (w, b) in enumerate(self._layers):
-            rows = self._x[i][: c + 1]
-            rows[0] = rows.sum(axis=0)  # S_i first, then the chunk's rows in order
-            if i == len(self._layers) - 1:
-                break
-            z = np.matmul(rows[1:], w.T, out=self._z[i][:c])
-            z += b
-            np.maximum(z, 0.0, out=z)
-            np.maximum(self._top[i], z.max(axis=0), out=self._top[i])
-            self._x[i + 1][1 : c + 1, : z.shape[1]] = z
-        if last:
-            n, self._src = self._bounds[-1], (self._sig, self._pred)  # the caller's rows are free again
-            s_grid = grid_of_range(self._lo[:n_s], self._hi[:n_s])
-            p_grid = grid_of_range(self._lo[n_s:], self._hi[n_s:]) if self._n_p else (0, np.ones(0))
-            self._grids = (s_grid, p_grid)
-            self._means = [x[0] / n for x in self._x]
-            self._hidden = [_hidden_step(t) for t in self._top]
-            wq0 = _weight_codes(self._layers[0][0], self._in_step(0))[0]
-            self._wq0 = wq0.astype(sum_dtype(wq0))  # P_r's products, exact (float32 where it can)
+    def _next(self) -> None:
+        try:
+            next(self._run)
+        except StopIteration as stop:
+            if stop.value is None:
+                raise ValueError("this calibration run failed in an earlier step") from None
+            self._done = stop.value
 
-    def _in_step(self, i: int) -> FloatArray:
-        """Layer ``i``'s input steps: the signals' or the previous layer's, the predictions' appended where
-        they join."""
-        step = self._grids[0][1] if i == 0 else self._hidden[i - 1]
-        return np.concatenate((step, self._grids[1][1])) if i == self._join else step
-
-    def _int_chunk(self, lo: int, hi: int) -> None:
-        (s_k, s_step), (p_k, p_step) = self._grids
-        sig, pred = self._inputs(lo, hi)
-        xc = self._c0[: hi - lo]
-        input_codes(sig, 1.0 / s_step, s_k, out=xc[:, : self._n_s])
-        if self._join == 0:
-            input_codes(pred, 1.0 / p_step, p_k, out=xc[:, self._n_s :])
-        self._csum += xc.sum(axis=0)  # integers: exact in any order
-        if len(self._layers) > 1:
-            codes = xc.astype(np.float32) if self._wq0.dtype == np.float32 else xc  # 0..255: exact
-            self._p[lo:hi] = np.matmul(codes, self._wq0.T)  # integers < 2^31: exact
-
-    def _chain(self, i: int) -> Calibration | None:
-        """Hidden layer ``i`` of the int8 chain on all rows (class docstring); the result after the last."""
-        n, last = self._bounds[-1], len(self._layers) - 1
-        if i == 0:
-            self._codes.append(self._csum / n)
-        if i < last:
-            (w, b), x_mean, hidden = self._layers[i], self._means[i], self._hidden[i]
-            wq, bq, _, mult, sh = _layer(w, b, self._in_step(i), x_mean, self._codes[i], hidden)
-            acc = (self._p + bq if i == 0 else self._xc @ wq.T + bq).astype(np.int64)
-            self._xc = _next_codes(acc, mult, sh)
-            if i + 1 == self._join:
-                (p_k, p_step) = self._grids[1]
-                pc = input_codes(self._pred.astype(np.float64), 1.0 / p_step, p_k)
-                self._xc = np.hstack((self._xc, pc))
-            self._codes.append(self._xc.mean(axis=0))
+    def _steps(self, signals: NDArray[Any], predictions: NDArray[Any], join: int
+               ) -> Generator[None, None, Calibration]:  # fmt: skip
+        layers, sig, pred, n = self._layers, self._sig, self._pred, len(self._sig)
+        chunks, last = list(itertools.pairwise(self._bounds)), len(layers) - 1
+        ranges = [(np.full(a.shape[1], np.inf), np.full(a.shape[1], -np.inf)) for a in (sig, pred)]
+        xs = [np.empty((n, w.shape[1])) for w, _ in layers[1:]]  # each later layer's float input
+        for lo, hi in chunks:  # the float pass
+            sig[lo:hi], pred[lo:hi] = signals[lo:hi], predictions[lo:hi]
+            if not (np.isfinite(sig[lo:hi]).all() and np.isfinite(pred[lo:hi]).all()):
+                raise ValueError(f"calibration rows {lo}..{hi - 1} hold non-finite values")
+            for (low, high), rows in zip(ranges, (sig[lo:hi], pred[lo:hi]), strict=True):
+                np.minimum(low, rows.min(axis=0), out=low)
+                np.maximum(high, rows.max(axis=0), out=high)
+            x = np.hstack((sig[lo:hi], pred[lo:hi])) if join == 0 else sig[lo:hi]
+            for i, (w, b) in enumerate(layers[:-1]):
+                x = np.maximum(x @ w.T + b, 0.0)
+                xs[i][lo:hi] = x = np.hstack((x, pred[lo:hi])) if i + 1 == join else x
+            yield
+        (s_k, s_step), (p_k, p_step) = (grid_of_range(low, high) for low, high in ranges)
+        means = [np.concatenate((sig.mean(axis=0), pred.mean(axis=0))) if join == 0 else sig.mean(axis=0)]
+        means += [x.mean(axis=0) for x in xs]
+        hidden = [_hidden_step(x[:, : len(w)].max(axis=0)) for x, (w, _) in zip(xs, layers, strict=False)]
+        steps = [s_step, *hidden]
+        if join >= 0:
+            steps[join] = np.concatenate((steps[join], p_step))
+        p_codes, c_sum = input_codes(pred, 1.0 / p_step, p_k), np.zeros(len(means[0]))
+        wq0, acc = _weight_codes(layers[0][0], steps[0])[0], np.empty((n, len(layers[0][0])))
+        for lo, hi in chunks:  # the int8 pass through layer 0
+            c = input_codes(sig[lo:hi], 1.0 / s_step, s_k)
+            c = np.hstack((c, p_codes[lo:hi])) if join == 0 else c
+            c_sum += c.sum(axis=0)  # integers: exact in any order
+            if last:
+                acc[lo:hi] = c @ wq0.T  # Wq_0·c: integers below 2^31, exact
+            yield
+        codes, xc = [c_sum / n], acc
+        for i in range(last):  # the chain through the hidden layers
+            layer = _layer(*layers[i], steps[i], means[i], codes[i], hidden[i])
+            xc = layer.requantize(acc + layer.b if i == 0 else layer.acc(xc))
+            xc = np.hstack((xc, p_codes)) if i + 1 == join else xc
+            codes.append(xc.mean(axis=0))
             if i + 1 < last:
-                return None
-        (s_k, s_step), (p_k, p_step) = self._grids
-        steps, means, codes = tuple(self._hidden), tuple(self._means), tuple(self._codes)
-        return Calibration(self.kind, (s_k, p_k), s_step, p_step, steps, means, codes)
-
-
-def _like(a: NDArray[Any], reuse: NDArray[Any] | None) -> NDArray[Any]:
-    """An array of ``a``'s shape and dtype: ``reuse`` where it has them, else a new (empty) one."""
-    fits = reuse is not None and reuse.shape == a.shape and reuse.dtype == a.dtype
-    return reuse if reuse is not None and fits else np.empty_like(a)
-
-
-def _empty(shape: tuple[int, int], reuse: NDArray[Any] | None) -> FloatArray:
-    """A float64 array of ``shape`` (contents undefined): ``reuse`` where it has that shape."""
-    return reuse if reuse is not None and reuse.shape == shape else np.empty(shape)
-
-
-#: One quantized layer as :func:`_layer` gives it: ``(Wq, Bq, a, M, sh)``, ``Wq`` and ``Bq`` as floats.
-QuantLayer = tuple[FloatArray, FloatArray, FloatArray, NDArray[np.int64], int]
+                yield
+        return Calibration(self.kind, (s_k, p_k), s_step, p_step, tuple(hidden), tuple(means), tuple(codes))
 
 
 def quantize(net: PolicyNet, cal: Calibration) -> ArrayDict:
-    """The int8 arrays of ``net``'s current weights on ``cal`` (the format :mod:`.int8` reads)."""
-    return quantize_layers(net, cal)[0]
-
-
-def quantize_layers(
-    net: PolicyNet, cal: Calibration, skip: int = 0
-) -> tuple[ArrayDict, list[QuantLayer | None]]:
-    """:func:`quantize`'s arrays and each layer's :data:`QuantLayer` (for :meth:`.int8.Int8Policy.requantized`,
-    which fuses them without reading the arrays back). The arrays are new but for ``signals/step`` and
-    ``predictions/step``, which are ``cal``'s own. The first ``skip`` layers are left out (no arrays, None):
-    the caller has them from a build on the same weights and ``cal``."""
+    """The int8 arrays of ``net``'s current weights on ``cal``, eqs. (6)-(8) (the format of
+    :class:`.int8.Int8Policy`); ValueError unless ``net`` is of ``cal``'s kind and shapes."""
     join, mods, steps = prediction_layer(net), net.linear_layers(), [cal.signal_step, *cal.hidden_steps]
     if join >= 0:
         steps[join] = np.concatenate((steps[join], cal.prediction_step))
@@ -428,19 +339,10 @@ def quantize_layers(
     arrays: ArrayDict = {
         "meta": np.array(meta, dtype=np.int64),
         "input_offsets": np.array(cal.offsets, dtype=np.int64),
-        "signals/step": cal.signal_step,
-        "predictions/step": cal.prediction_step,
+        "signals/step": cal.signal_step.copy(),
+        "predictions/step": cal.prediction_step.copy(),
     }
-    built: list[QuantLayer | None] = [None] * skip
-    for i in range(skip, len(mods)):
-        w, b = _layer_weights(mods[i])
+    for i, (w, b) in enumerate(_weights(net)):
         out = cal.hidden_steps[i] if i < len(mods) - 1 else None
-        wq, bq, scale, mult, sh = layer = _layer(w, b, steps[i], cal.mean_inputs[i], cal.mean_codes[i], out)
-        built.append(layer)
-        arrays[f"layer{i}/weight_q"], arrays[f"layer{i}/bias_q"] = wq.astype(np.int8), bq.astype(np.int32)
-        arrays[f"layer{i}/acc_scale"] = scale
-        if out is None:
-            arrays[f"layer{i}/dequant"] = scale.astype(np.float32)
-        else:
-            arrays[f"layer{i}/multiplier"], arrays[f"layer{i}/shift"] = mult, np.array([sh], dtype=np.int64)
-    return arrays, built
+        arrays.update(_layer(w, b, steps[i], cal.mean_inputs[i], cal.mean_codes[i], out).arrays(i))
+    return arrays

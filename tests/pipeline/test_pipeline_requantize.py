@@ -189,7 +189,7 @@ def test_with_fixed_layers_builds_advance_the_recalibration_every_kth_build(
         return advance(self)
 
     monkeypatch.setattr(quantize.CalibrationRun, "advance", counting_advance)
-    swaps, builds, taken_over = [], 0, 0
+    swaps, builds = [], 0
     for s, y in zip(sets[500:], labels[500:], strict=True):
         before, prev, advances[0] = unit.version, unit.int8, 0
         pipe.step(s, y)
@@ -197,14 +197,10 @@ def test_with_fixed_layers_builds_advance_the_recalibration_every_kth_build(
             continue
         builds += 1
         assert advances[0] == (before > 0 and before % 3 == 0), before
-        assert len(unit.int8._src) == 1  # only the fixed layer's weights are recorded with a build
-        same = unit.int8._arrays["layer0/weight_q"] is prev._arrays["layer0/weight_q"]
-        assert same == (unit.int8._cal is prev._cal and bool(prev._src)), before
-        taken_over += same
         if unit.int8._cal is not prev._cal:
             swaps.append(before)
-    assert taken_over > builds // 2
-    assert first.policies[first.deployed].int8._src == ()  # untrained: nothing recorded or compared
+        else:  # the fixed layer on the same grids: the same arrays
+            np.testing.assert_array_equal(unit.int8.layers[0].bias_q, prev.layers[0].bias_q)
     full_steps = (
         2 * -(-config.learner.calibration_samples // CALIBRATION_CHUNK) + len(unit.net.linear_layers()) - 1
     )

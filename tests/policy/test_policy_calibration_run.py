@@ -1,7 +1,7 @@
-"""The incremental calibration (:class:`CalibrationRun`, docs/method.md §4) against the one-shot
-:func:`calibrate` on the same weights and rows, for every net kind, row count and chunk size: the same
-offsets and input steps (min and max are exact), hidden steps and means to float tolerance, and the
-same int8 weights, biases, multipliers and shifts.
+"""The calibration in steps (:class:`CalibrationRun`, docs/method.md §4) against the one-shot
+:func:`calibrate` (one chunk) on the same weights and rows, for every net kind, row count and chunk size:
+the same offsets and input steps (min and max are exact), hidden steps and means to float tolerance, and
+the same int8 weights, biases, multipliers and shifts.
 
 Why the integers may be asserted equal: the run's integer sums and products are exact in any order and
 its float sums keep the one-shot's row order; only a BLAS product of another row count may differ in its
@@ -132,27 +132,6 @@ def test_rows_are_read_chunk_by_chunk_in_the_float_pass(nets: dict) -> None:
     _assert_same(run.run(), calibrate(net, seen, pred))
 
 
-def test_a_recycled_run_leaves_the_finished_calibration_intact(nets: dict) -> None:
-    net, buf = nets["windowed_latent_gvf"]
-    first = CalibrationRun(net, buf.signals, buf.predictions, chunk=128)
-    cal = first.run()
-    frozen = {f: [a.copy() for a in getattr(cal, f)] for f in ("hidden_steps", "mean_inputs", "mean_codes")}
-    steps = cal.signal_step.copy(), cal.prediction_step.copy()
-    other = (buf.signals[::-1] * 0.5, buf.predictions[::-1] * 2.0)  # same shapes: every buffer reused
-    second = CalibrationRun(net, *other, chunk=128, recycle=first)
-    _assert_same(second.run(), calibrate(net, *other))
-    np.testing.assert_array_equal(cal.signal_step, steps[0])
-    np.testing.assert_array_equal(cal.prediction_step, steps[1])
-    for f, arrays in frozen.items():
-        for a, b in zip(getattr(cal, f), arrays, strict=True):
-            np.testing.assert_array_equal(a, b)
-    running = CalibrationRun(net, *other, chunk=128)
-    running.advance()
-    third = CalibrationRun(net, buf.signals, buf.predictions, chunk=128, recycle=running)  # not finished:
-    _assert_same(third.run(), cal)  # its buffers are not taken
-    _assert_same(running.run(), calibrate(net, *other))
-
-
 def test_bad_rows_are_refused(nets: dict) -> None:
     net, buf = nets["latent_gvf"]
     with pytest.raises(ValueError, match="shape"):
@@ -170,29 +149,3 @@ def test_bad_rows_are_refused(nets: dict) -> None:
     run.advance()
     with pytest.raises(ValueError, match="non-finite"):
         run.advance()
-
-
-def test_the_first_layer_products_in_float32_and_float64(nets: dict) -> None:
-    """The int8 pass carries ``P_r = Wq_0·c_r`` in float32 where ``255·Σ_j |Wq_0ij| < 2^24`` (exact), else in
-    float64: both give the one-shot's arrays bit for bit (one chunk: the one-shot's own arithmetic)."""
-    net, buf = nets["windowed_latent_gvf"]
-    rng = np.random.default_rng(3)
-    sig = rng.uniform(0.0, 1.0, buf.signals.shape).astype(np.float32)  # one range in every column
-    pred = buf.predictions
-    first = net.linear_layers()[0]
-    saved = first.weight.detach().clone()
-    try:
-        for wide, dtype in ((False, np.float32), (True, np.float64)):
-            if wide:  # every |Wq_0ij| near 127: 255·127·600 > 2^24
-                with torch.no_grad():
-                    first.weight.copy_(torch.sign(saved) * 0.01)
-            want = calibrate(net, sig, pred)
-            for chunk in (len(sig), 250):
-                run = CalibrationRun(net, sig, pred, chunk)
-                got = run.run()
-                assert run._wq0.dtype == dtype
-                _assert_same(got, want)
-                assert _assert_same_arrays(net, got, want) or chunk != len(sig)
-    finally:
-        with torch.no_grad():
-            first.weight.copy_(saved)

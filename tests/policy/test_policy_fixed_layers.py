@@ -1,6 +1,6 @@
 """Fixed leading layers (``learner.fixed_layers``; the gradient and Adam against torch:
-test_policy_learner.py): untouched weights on the fixed layers, checkpoints, and int8 builds that take a fixed
-layer's arrays over only while its weights and grids are unchanged."""
+test_policy_learner.py): untouched weights on the fixed layers, checkpoints, and int8 rebuilds that give
+a fresh quantization's arrays while a layer stays fixed and after it moves."""
 
 from __future__ import annotations
 
@@ -68,19 +68,18 @@ def test_checkpoints_keep_the_fixed_layers() -> None:
             b.load_state_arrays({**arrays, "learner/fixed_layers": bad})
 
 
-def test_int8_rebuilds_take_fixed_layers_over_only_while_weights_and_grids_are_theirs() -> None:
+def test_int8_rebuilds_of_a_fixed_layer_net_are_fresh_quantizations() -> None:
     lrn = _learner(fixed=1)
     net = lrn.net
     _feed(lrn, 40, seed=5)
     rows = lrn.calibration_arrays(200)
     cal = calibrate(net, *rows)  # what from_float calibrates on: the same grids
     built = Int8Policy.from_float(net, *rows, fixed=1)
-    _feed(lrn, 10, seed=6)  # layer 0 fixed: the rebuild takes its arrays over
+    _feed(lrn, 10, seed=6)  # layer 0 fixed: its arrays stay, the later ones move
     again = built.requantized(net, fixed=1)
-    assert again._arrays["layer0/weight_q"] is built._arrays["layer0/weight_q"]
-    assert again._arrays["layer1/weight_q"] is not built._arrays["layer1/weight_q"]
-    unfixed = built.requantized(net)  # no fixed layers: nothing recorded, nothing taken over
-    assert unfixed._src == () and unfixed._arrays["layer0/weight_q"] is not built._arrays["layer0/weight_q"]
+    np.testing.assert_array_equal(again.layers[0].weight_q, built.layers[0].weight_q)
+    assert not np.array_equal(again.layers[1].weight_q, built.layers[1].weight_q)
+    unfixed = built.requantized(net)
     expected = quantize(net, cal)
     for build in (again, unfixed):
         got = build.state_arrays()

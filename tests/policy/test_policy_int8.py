@@ -181,8 +181,13 @@ def test_immutable_after_build(trained: dict) -> None:
     np.testing.assert_array_equal(q.logits(s[0], p[0]), before)
     with pytest.raises(AttributeError):
         q.kind = "control"
-    with pytest.raises(ValueError, match="read-only"):
-        q._layers[0][0][0, 0] = 1
+    for layer in q.layers:
+        for a in (layer.weight_q, layer.bias_q, layer.w, layer.b, layer.m):
+            with pytest.raises(ValueError, match="read-only"):
+                a[...] = 0
+    with pytest.raises(AttributeError):
+        q.layers[0].shift = 3  # type: ignore[misc]
+    np.testing.assert_array_equal(q.logits(s[0], p[0]), before)
 
 
 def test_out_of_range_inputs_saturate(trained: dict) -> None:

@@ -47,7 +47,7 @@ def test_swapped_members_decide_with_their_new_builds() -> None:
     with torch.no_grad():
         nets[1].linear_layers()[-1].weight.mul_(1.5)  # a later layer learns; the first stays fixed
         nets[2].linear_layers()[0].weight.mul_(0.5)
-    later = builds[1].requantized(nets[1], fixed=1)  # takes over the first layer's arrays
+    later = builds[1].requantized(nets[1])  # the same grids, new weights
     recalibrated = Int8Policy.from_float(nets[2], s[:200], p[:200])  # every layer and grid new
     stack.swap(1, later)
     stack.swap(2, recalibrated)
@@ -80,33 +80,3 @@ def test_an_ensemble_checks_its_input() -> None:
         stack.logits(nan, p[0])
     with pytest.raises(ValueError, match="shape"):
         stack.logits(s[0][:-1], p[0])
-
-
-def test_a_first_layer_beyond_float32_runs_in_float64_alone_and_stacked() -> None:
-    """The first layer's integer products run in float32 where ``Σ_j |Wq_ij|·255 + |Bq_i| < 2^24`` (exact),
-    else in float64: one build of each kind gives the literal int8 scheme's logits, and stacks of mixed
-    members (a float32 stack given a float64 build is stacked again) give each member's own."""
-    _, builds, s, p = _members("windowed_latent_gvf")
-    arrays = builds[1].state_arrays()
-    arrays["layer0/bias_q"] = arrays["layer0/bias_q"] + np.int32(2**25)  # one bound past 2^24
-    wide = Int8Policy(arrays)
-    assert builds[1]._layers[0][0].dtype == np.float32 and wide._layers[0][0].dtype == np.float64
-    for i in range(50):
-        np.testing.assert_array_equal(
-            wide.logits(s[i], p[i]), wide.logits_batch(s[i : i + 1], p[i : i + 1])[0]
-        )
-    stack = Int8Ensemble(builds)
-    assert stack._stacks[0][0].dtype == np.float32
-    stack.swap(1, wide)
-    assert stack._stacks[0][0].dtype == np.float64 and stack.members == [builds[0], wide, builds[2]]
-    mixed = Int8Ensemble((builds[0], wide, builds[2]))
-    for got in (stack, mixed):
-        for i in range(50):
-            own = np.stack([b.logits(s[i], p[i]) for b in got.members])
-            np.testing.assert_array_equal(got.logits(s[i], p[i]), own)
-    stack.swap(1, builds[1])  # a float32 build into a float64 stack: exact, no restack
-    assert stack._stacks[0][0].dtype == np.float64
-    for i in range(50):
-        np.testing.assert_array_equal(
-            stack.logits(s[i], p[i]), np.stack([b.logits(s[i], p[i]) for b in builds])
-        )
