@@ -1,9 +1,8 @@
 """Run an int8 policy net: eqs. (1)-(4) of :mod:`.quantize`, which builds it (docs/method.md §4).
 
-:meth:`Int8Policy.logits` (one sample, the daemon's path) carries the integers of (2) and (3) in
-float64, exact (module docstring of :mod:`.quantize`); :meth:`Int8Policy.logits_batch` runs the literal
-int8 × int8 → int32 scheme, and a test checks that both agree bit for bit. An ``Int8Policy`` is immutable
-(read-only arrays): the daemon swaps in a new one by reference.
+:meth:`Int8Policy.logits` (one sample, the daemon's path) carries the integers in float64, exact;
+:meth:`Int8Policy.logits_batch` runs the literal int8 × int8 → int32 scheme, and a test checks that both
+agree bit for bit. An ``Int8Policy`` is immutable: the daemon swaps in a new one by reference.
 """
 
 from __future__ import annotations
@@ -19,7 +18,7 @@ from . import quantize as build
 from .nets import NET_KINDS, PolicyNet
 from .quantize import CODES, ArrayDict, Calibration, Layer, read_only
 
-FloatArray = NDArray[np.float64]
+Rows = NDArray[np.floating[Any]]
 
 
 class Int8Policy:
@@ -36,20 +35,18 @@ class Int8Policy:
             kind_i, n_s, n_p, n_t, n_layers, join = (int(v) for v in arrays["meta"])
             offsets = [int(v) for v in arrays["input_offsets"]]
             steps = [np.asarray(arrays[f"{k}/step"], dtype=np.float64) for k in ("signals", "predictions")]
-            layers = [Layer.from_arrays(arrays, i, i < n_layers - 1) for i in range(n_layers)]
+            layers = [self._layer(arrays, i, i < n_layers - 1) for i in range(n_layers)]
             dequant = arrays[f"layer{n_layers - 1}/dequant"]
         except (KeyError, TypeError, IndexError) as err:
             raise ValueError(f"int8 policy arrays are incomplete or malformed: {err!r}") from None
         if not 0 <= kind_i < len(NET_KINDS) or n_layers < 1 or n_s < 1 or n_p < 0 or join >= n_layers:
             raise ValueError(f"int8 policy meta is malformed: {arrays['meta']}")
-        if [s.shape for s in steps] != [(n_s,), (n_p,)] or not set(offsets) <= set(range(CODES)):
-            raise ValueError("input grids must be one step per signal / prediction column, offsets 0..254")
-        if not all(np.isfinite(s).all() and (s > 0).all() for s in steps):
-            raise ValueError("input grid steps must be finite and positive")
+        if [s.shape for s in steps] != [(n_s,), (n_p,)] or not set(offsets) <= set(range(CODES)) or not all(
+                np.isfinite(s).all() and (s > 0).all() for s in steps):  # fmt: skip
+            raise ValueError("input grids must be one finite positive step per column, offsets 0..254")
         n_in = n_s
         for i, layer in enumerate(layers):
-            n_in += n_p if i == join else 0
-            if layer.weight_q.shape[1] != n_in:
+            if layer.weight_q.shape[1] != (n_in := n_in + (n_p if i == join else 0)):
                 raise ValueError(f"layer{i}: expects {layer.weight_q.shape[1]} inputs, gets {n_in}")
             n_in = len(layer.weight_q)
         if n_in != n_t or dequant.shape != (n_t,) or dequant.dtype != np.float32:
@@ -59,14 +56,25 @@ class Int8Policy:
         self.kind, self.n_signals, self.n_predictions, self.n_terrains = NET_KINDS[kind_i], n_s, n_p, n_t
         self.pred_layer, self._frozen = join, True
 
+    @staticmethod
+    def _layer(arrays: ArrayDict, i: int, hidden: bool) -> Layer:
+        at = f"layer{i}/"
+        mult, shift = (arrays[f"{at}multiplier"], int(arrays[f"{at}shift"][0])) if hidden else (None, 0)
+        try:
+            return Layer(
+                arrays[f"{at}weight_q"], arrays[f"{at}bias_q"], arrays[f"{at}acc_scale"], mult, shift
+            )
+        except ValueError as err:
+            raise ValueError(f"layer{i}: {err}") from None
+
     def __setattr__(self, name: str, value: Any) -> None:
         if getattr(self, "_frozen", False):
             raise AttributeError(f"Int8Policy is immutable; build a new one instead of setting {name!r}")
         object.__setattr__(self, name, value)
 
     @classmethod
-    def from_float(cls, net: PolicyNet, calib_signals: NDArray[np.floating],
-                   calib_predictions: NDArray[np.floating], fixed: int = 0) -> Int8Policy:  # fmt: skip
+    def from_float(cls, net: PolicyNet, calib_signals: Rows, calib_predictions: Rows, fixed: int = 0
+                   ) -> Int8Policy:  # fmt: skip
         """Quantize ``net`` on grids calibrated on the given rows (the replay buffer). ``fixed`` (the
         learner's fixed layers) is accepted and unused: every build quantizes every layer."""
         cal = build.calibrate(net, calib_signals, calib_predictions)
@@ -77,14 +85,11 @@ class Int8Policy:
         """True if :meth:`requantized` can rebuild from this build (it was made by :meth:`from_float`)."""
         return self._cal is not None
 
-    def requantized(
-        self, net: PolicyNet, calibration: Calibration | None = None, fixed: int = 0
-    ) -> Int8Policy:
+    def requantized(self, net: PolicyNet, calibration: Calibration | None = None, fixed: int = 0
+                    ) -> Int8Policy:  # fmt: skip
         """``net``'s current weights on this build's grids, or on a newer ``calibration`` of the same net
-        (a finished :class:`.quantize.CalibrationRun`): no pass over data, so cheap enough to follow the
-        learner's updates. ``fixed`` is accepted and unused, as in :meth:`from_float`."""
-        cal = calibration if calibration is not None else self._cal
-        if cal is None:
+        (a finished :class:`.quantize.CalibrationRun`): no pass over data. ``fixed`` as in :meth:`from_float`."""
+        if (cal := calibration if calibration is not None else self._cal) is None:
             raise ValueError("this int8 policy carries no calibration (loaded from arrays): use from_float")
         return type(self)(build.quantize(net, cal), cal)
 
@@ -92,88 +97,80 @@ class Int8Policy:
         """All quantized parameters and grids as plain arrays (copies; int8 weights, int32 biases)."""
         return {k: v.copy() for k, v in self._arrays.items()}
 
-    def logits(self, signals: NDArray[np.floating], predictions: NDArray[np.floating]) -> NDArray[np.float32]:
+    def _checked(self, signals: Rows, predictions: Rows, batch: bool) -> tuple[Rows, Rows]:
+        """The inputs, if of this net's shapes (one sample, or ``batch``: as many rows of each) and finite."""
+        sig, pred = np.asarray(signals), np.asarray(predictions)
+        build.check_rows("signals", sig, self.n_signals, batch)
+        build.check_rows("predictions", pred, self.n_predictions, batch)
+        if (batch and len(sig) != len(pred)) or not (np.isfinite(sig).all() and np.isfinite(pred).all()):
+            raise ValueError(f"need finite signals and predictions, as many rows of each; got {sig.shape}")
+        return sig, pred
+
+    def logits(self, signals: Rows, predictions: Rows) -> NDArray[np.float32]:
         """float32 logits of one sample, eqs. (1)-(4) in float64; ValueError on a wrong shape or a
         non-finite value."""
-        sig, pred = np.asarray(signals), np.asarray(predictions)
-        build.check_rows("signals", sig, self.n_signals, batch=False)
-        build.check_rows("predictions", pred, self.n_predictions, batch=False)
-        if not (np.isfinite(sig).all() and np.isfinite(pred).all()):
-            raise ValueError("signals and predictions must be finite")
+        sig, pred = self._checked(signals, predictions, batch=False)
         (inv_s, k_s), (inv_p, k_p) = self._grids
         x = build.input_codes(sig, inv_s, k_s)
         for i, layer in enumerate(self.layers):
             x = np.concatenate((x, build.input_codes(pred, inv_p, k_p))) if i == self.pred_layer else x
-            acc = layer.acc(x)
             if layer.multiplier is None:
-                return np.multiply(acc, self.dequant, dtype=np.float32)
-            x = layer.requantize(acc)
+                return np.multiply(layer.acc(x), self.dequant, dtype=np.float32)
+            x = layer.requantize(layer.acc(x))
         raise AssertionError("unreachable: the last layer has no multiplier")
 
-    def int8_activations_batch(self, signals: NDArray[np.floating], predictions: NDArray[np.floating]
+    def int8_activations_batch(self, signals: Rows, predictions: Rows
                                ) -> tuple[list[NDArray[np.int8]], NDArray[np.int32]]:  # fmt: skip
         """The literal int8/int32 scheme on N samples: each layer's int8 input and the last accumulator."""
-        sig, pred = build.finite_rows(signals, predictions, self.n_signals, self.n_predictions)
-        q_sig, q_pred = ((build.input_codes(v, inv, k) - 128).astype(np.int8)
-                         for v, (inv, k) in zip((sig, pred), self._grids, strict=True))  # fmt: skip
+        rows = self._checked(signals, predictions, batch=True)
+        q_sig, q_pred = ((build.input_codes(v.astype(np.float64), inv, k) - 128).astype(np.int8)
+                         for v, (inv, k) in zip(rows, self._grids, strict=True))  # fmt: skip
         x, inputs = q_sig, []
         for i, layer in enumerate(self.layers):
-            x = np.concatenate((x, q_pred), axis=1) if i == self.pred_layer else x
-            inputs.append(x)
+            inputs.append(x := np.concatenate((x, q_pred), axis=1) if i == self.pred_layer else x)
             wq = layer.weight_q.astype(np.int32)
             acc = x.astype(np.int32) @ wq.T + (layer.bias_q + 128 * wq.sum(axis=1, dtype=np.int32))
             if layer.multiplier is None:
                 return inputs, acc
-            sh = layer.shift
-            x = np.clip((acc.astype(np.int64) * layer.multiplier + (1 << (sh - 1))) >> sh, 0, CODES) - 128
-            x = x.astype(np.int8)
+            code = (acc.astype(np.int64) * layer.multiplier + (1 << (layer.shift - 1))) >> layer.shift
+            x = (np.clip(code, 0, CODES) - 128).astype(np.int8)
         raise AssertionError("unreachable: the last layer has no multiplier")
 
-    def logits_batch(
-        self, signals: NDArray[np.floating], predictions: NDArray[np.floating]
-    ) -> NDArray[np.float32]:
+    def logits_batch(self, signals: Rows, predictions: Rows) -> NDArray[np.float32]:
         """float32 logits ``[N, n_terrains]`` by the literal int8 × int8 → int32 scheme."""
         _, acc = self.int8_activations_batch(signals, predictions)
         return np.multiply(acc, self.dequant, dtype=np.float32)
 
 
-def torch_logits(net: PolicyNet, signals: NDArray[np.floating], predictions: NDArray[np.floating]
-                 ) -> NDArray[np.float32]:  # fmt: skip
+def torch_logits(net: PolicyNet, signals: Rows, predictions: Rows) -> NDArray[np.float32]:
     """float32 logits of the float net for ``[N, ·]`` numpy inputs (reference for tests and benchmarks)."""
     with torch.inference_mode():
-        s = torch.as_tensor(np.asarray(signals, dtype=np.float32))
-        p = torch.as_tensor(np.asarray(predictions, dtype=np.float32))
-        out: NDArray[np.float32] = net(s, p).numpy().copy()
-        return out
+        s, p = (torch.as_tensor(np.asarray(a, dtype=np.float32)) for a in (signals, predictions))
+        return np.array(net(s, p).numpy())
 
 
 class Int8Ensemble:
-    """The K int8 builds of one net (an ensemble's members, docs/method.md §4): :meth:`logits` gives each
-    member's own :meth:`Int8Policy.logits`, one row per member. One thread owns an ensemble: swap between
-    ticks, never during :meth:`logits`."""
+    """The K int8 builds of one net (an ensemble's members, docs/method.md §4); one thread owns it."""
 
     __slots__ = ("members",)
 
     def __init__(self, members: Sequence[Int8Policy]) -> None:
         """``members``: builds of one net (the same kind and shapes, else ValueError)."""
         for m in members:
-            _check_same_net(m, members[0])
+            self._check(m, members[0])
         self.members = list(members)
+
+    @staticmethod
+    def _check(a: Int8Policy, b: Int8Policy) -> None:
+        if (a.kind, a.pred_layer, [la.weight_q.shape for la in a.layers]) != (
+                b.kind, b.pred_layer, [la.weight_q.shape for la in b.layers]):  # fmt: skip
+            raise ValueError("an ensemble's members must be int8 builds of one net")
 
     def swap(self, member: int, build: Int8Policy) -> None:
         """Member ``member`` decides with ``build`` from now on (a build of the same net, else ValueError)."""
-        _check_same_net(build, self.members[0])
+        self._check(build, self.members[0])
         self.members[member] = build
 
-    def logits(self, signals: NDArray[np.floating], predictions: NDArray[np.floating]) -> NDArray[np.float32]:
-        """float32 logits ``[K, n_terrains]`` of one sample, one row per member (checks as
-        :meth:`Int8Policy.logits`)."""
+    def logits(self, signals: Rows, predictions: Rows) -> NDArray[np.float32]:
+        """float32 logits ``[K, n_terrains]`` of one sample, one row per member (checks as one's)."""
         return np.stack([m.logits(signals, predictions) for m in self.members])
-
-
-def _check_same_net(a: Int8Policy, b: Int8Policy) -> None:
-    """ValueError unless ``a`` and ``b`` are int8 builds of one net (kind, join and layer shapes)."""
-    if (a.kind, a.pred_layer, [la.weight_q.shape for la in a.layers]) != (
-        b.kind, b.pred_layer, [la.weight_q.shape for la in b.layers]
-    ):  # fmt: skip
-        raise ValueError("an ensemble's members must be int8 builds of one net")
