@@ -75,8 +75,7 @@ class Int8Policy:
     @classmethod
     def from_float(cls, net: PolicyNet, calib_signals: Rows, calib_predictions: Rows, fixed: int = 0
                    ) -> Int8Policy:  # fmt: skip
-        """Quantize ``net`` on grids calibrated on the given rows (the replay buffer). ``fixed`` (the
-        learner's fixed layers) is accepted and unused: every build quantizes every layer."""
+        """``net`` on grids calibrated on the rows (the replay buffer); ``fixed`` is unused (every layer)."""
         cal = build.calibrate(net, calib_signals, calib_predictions)
         return cls(build.quantize(net, cal), cal)
 
@@ -87,8 +86,8 @@ class Int8Policy:
 
     def requantized(self, net: PolicyNet, calibration: Calibration | None = None, fixed: int = 0
                     ) -> Int8Policy:  # fmt: skip
-        """``net``'s current weights on this build's grids, or on a newer ``calibration`` of the same net
-        (a finished :class:`.quantize.CalibrationRun`): no pass over data. ``fixed`` as in :meth:`from_float`."""
+        """``net``'s weights on this build's grids or a newer ``calibration`` (no pass over data; ``fixed``:
+        unused)."""
         if (cal := calibration if calibration is not None else self._cal) is None:
             raise ValueError("this int8 policy carries no calibration (loaded from arrays): use from_float")
         return type(self)(build.quantize(net, cal), cal)
@@ -107,8 +106,7 @@ class Int8Policy:
         return sig, pred
 
     def logits(self, signals: Rows, predictions: Rows) -> NDArray[np.float32]:
-        """float32 logits of one sample, eqs. (1)-(4) in float64; ValueError on a wrong shape or a
-        non-finite value."""
+        """float32 logits of one sample, eqs. (1)-(4) in float64; ValueError on a bad shape or value."""
         sig, pred = self._checked(signals, predictions, batch=False)
         (inv_s, k_s), (inv_p, k_p) = self._grids
         x = build.input_codes(sig, inv_s, k_s)
@@ -154,8 +152,7 @@ class Int8Ensemble:
 
     __slots__ = ("members",)
 
-    def __init__(self, members: Sequence[Int8Policy]) -> None:
-        """``members``: builds of one net (the same kind and shapes, else ValueError)."""
+    def __init__(self, members: Sequence[Int8Policy]) -> None:  # builds of one net, else ValueError
         for m in members:
             self._check(m, members[0])
         self.members = list(members)

@@ -145,9 +145,8 @@ def _layer(w: FloatArray, b: FloatArray, step: FloatArray, x_mean: FloatArray, c
 
 
 def _weights(net: PolicyNet) -> list[tuple[FloatArray, FloatArray]]:
-    """Every layer's ``(W, b)`` as float64 copies."""
     return [(m.weight.detach().numpy().astype(np.float64), m.bias.detach().numpy().astype(np.float64))
-            for m in net.linear_layers()]  # fmt: skip
+            for m in net.linear_layers()]  # fmt: skip  # every layer's (W, b) as float64 copies
 
 
 def calibrate(net: PolicyNet, signals: NDArray[np.floating], predictions: NDArray[np.floating]
