@@ -1,9 +1,5 @@
-"""Run an int8 policy net: eqs. (1)-(4) of :mod:`.quantize`, which builds it (docs/method.md §4).
-
-:meth:`Int8Policy.logits` (one sample, the daemon's path) carries the integers in float64, exact;
-:meth:`Int8Policy.logits_batch` runs the literal int8 × int8 → int32 scheme, and a test checks that both
-agree bit for bit. An ``Int8Policy`` is immutable: the daemon swaps in a new one by reference.
-"""
+"""Run an int8 policy net, eqs. (1)-(4) of :mod:`.quantize` (docs/method.md §4): :meth:`Int8Policy.logits`
+in float64 (exact), :meth:`Int8Policy.logits_batch` as literal int8 × int8 → int32 (a test: bit for bit)."""
 
 from __future__ import annotations
 
@@ -22,7 +18,8 @@ Rows = NDArray[np.floating[Any]]
 
 
 class Int8Policy:
-    """An int8-quantized policy net; build with :meth:`from_float`, or load :meth:`state_arrays`."""
+    """An int8-quantized policy net, immutable (the daemon swaps builds by reference); build with
+    :meth:`from_float`, or load :meth:`state_arrays`."""
 
     __slots__ = ("_arrays", "_cal", "_frozen", "_grids", "dequant", "kind", "layers", "n_predictions",
                  "n_signals", "n_terrains", "pred_layer")  # fmt: skip

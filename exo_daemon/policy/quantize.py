@@ -1,10 +1,9 @@
 """The int8 scheme of the policy nets, and its build from a float net (docs/method.md §4).
 
-Run (:mod:`.int8`): an input segment (signals, predictions) with column steps ``s_j`` and offset ``k`` is
-coded (1); a layer of int8 weights ``Wq``, int32 biases ``Bq`` and scales ``a`` sums its input codes, the
-predictions' appended where the net joins them (2); a hidden layer requantizes with a fixed-point
-multiplier ``M_i`` and one shift ``sh``, its clamp at code 0 (real 0) being the ReLU (3); the last gives
-float32 logits (4):
+Run (:mod:`.int8`): an input segment (signals, predictions) of column steps ``s_j`` and offset ``k`` is coded
+(1); a layer (int8 ``Wq``, int32 ``Bq``, scales ``a``) sums its input codes, the predictions' appended where
+the net joins them (2); a hidden layer requantizes with multipliers ``M_i`` and one shift ``sh``, the clamp
+at code 0 (real 0) being its ReLU (3); the last gives float32 logits (4):
 
     (1)  c_j = clamp(⌊x_j·(1/s_j) + k + ½⌋, 0, 255),    q_j = c_j − 128 (int8),    x_j ≈ s_j·(c_j − k),
     (2)  acc_i = Σ_j Wq_ij·c_j + Bq_i = Σ_j Wq_ij·q_j + (Bq_i + 128·Σ_j Wq_ij)    (int32),    z_i ≈ a_i·acc_i,
@@ -21,11 +20,10 @@ the int8 chain's mean input (the empirical bias correction of Nagel et al. 2019)
     (7)  Bq_i = clamp(rint((W_i·x̄ + b_i) / a_i − Σ_j Wq_ij·c̄_j), −2^30, 2^30),
     (8)  sh = min(40, max(1, 21 − ⌊log2 max_i(a_i / t_i)⌋)),    M_i = min(rint(2^sh·a_i / t_i), 2^22 − 1).
 
-``rint`` rounds half to even. A :class:`Layer` of ``n`` inputs is refused unless ``β = 128·255·n +
-max_i |Bq_i| < 2^31`` (no int32 overflow in (2)) and, hidden, ``β·max_i M_i + 2^(sh−1) < 2^53``; (7)
-and (8) keep both below 33 000 inputs. So float64 carries (2) exactly (NumPy has no int8 × int8 → int32
-kernel; BLAS sums integers below 2^53 exactly in any order), and (3) is ``⌊acc·(M·2^−sh) + ½⌋`` in
-float64, exact too (an integer below 2^53 times a power of two).
+``rint`` rounds half to even. A :class:`Layer` of ``n`` inputs is refused unless ``β = 128·255·n + max|Bq|
+< 2^31`` and, hidden, ``β·max M + 2^(sh−1) < 2^53`` ((7), (8) keep both below 33 000 inputs): then float64
+carries (2) exactly (BLAS sums integers below 2^53 exactly; NumPy has no int8 × int8 → int32 kernel), and
+(3) is ``⌊acc·(M·2^−sh) + ½⌋``, exact too.
 """
 
 from __future__ import annotations
@@ -158,13 +156,11 @@ def calibrate(net: PolicyNet, signals: NDArray[np.floating], predictions: NDArra
 class CalibrationRun:
     """:func:`calibrate` in bounded steps, for the rebuilds inside the real-time loop (docs/method.md §4).
 
-    One pass of the deployed net over 1000 rows costs about 10 ms of CPU, twice the budget of a tick with
-    learning (p99 ≤ 5 ms); no step takes much over 1 ms. With ``K = ⌈N / chunk⌉`` chunks of rows,
-    :meth:`advance` does one of ``2K + L − 1`` steps (``L`` layers): K of the float pass (a chunk's rows
-    copied, then through the float layers), K of the int8 pass through the wide first layer, one per
-    hidden layer. The result is :func:`calibrate`'s on the weights at the start and the rows as copied
-    (min, max and integer sums are exact in any order, means sum the rows in order). Pure; a run that
-    raised is spent."""
+    One pass of the deployed net over 1000 rows costs about 10 ms of CPU, twice a learning tick's budget
+    (p99 ≤ 5 ms); no step takes much over 1 ms. With ``K = ⌈N / chunk⌉`` chunks, :meth:`advance` does one
+    of ``2K + L − 1`` steps (``L`` layers): K float (a chunk's rows copied, then through the float layers),
+    K int8 through the wide first layer, one per hidden layer. The result is :func:`calibrate`'s on the
+    weights at the start and the rows as copied (min, max, integer sums and in-order means are exact)."""
 
     def __init__(self, net: PolicyNet, signals: NDArray[np.floating], predictions: NDArray[np.floating],
                  chunk: int, recycle: CalibrationRun | None = None) -> None:  # fmt: skip
@@ -209,20 +205,26 @@ class CalibrationRun:
                ) -> Iterator[Calibration | None]:  # fmt: skip
         layers, sig, pred, n = self._layers, self._sig, self._pred, len(self._sig)
         chunks, last = list(itertools.pairwise(self._bounds)), len(layers) - 1
-        xs = [np.empty((n, w.shape[1])) for w, _ in layers[1:]]  # each later layer's float input
-        for lo, hi in chunks:  # the float pass
+        sums = [np.zeros(w.shape[1]) for w, _ in layers]  # each layer's input summed over the rows, in order
+        tops = [np.zeros(len(w)) for w, _ in layers[:-1]]  # each hidden layer's largest outputs
+        ranges = [(np.full(a.shape[1], np.inf), np.full(a.shape[1], -np.inf)) for a in (sig, pred)]
+        for lo, hi in chunks:  # the float pass: per step, all of its work on one chunk's rows
             sig[lo:hi], pred[lo:hi] = signals[lo:hi], predictions[lo:hi]
             if not (np.isfinite(sig[lo:hi]).all() and np.isfinite(pred[lo:hi]).all()):
                 raise ValueError(f"calibration rows {lo}..{hi - 1} hold non-finite values")
+            for (low, high), rows in zip(ranges, (sig[lo:hi], pred[lo:hi]), strict=True):
+                np.minimum(low, rows.min(axis=0), out=low)
+                np.maximum(high, rows.max(axis=0), out=high)
             x = np.hstack((sig[lo:hi], pred[lo:hi])) if join == 0 else sig[lo:hi]
-            for i, (w, b) in enumerate(layers[:-1]):
-                x = np.maximum(x @ w.T + b, 0.0)
-                xs[i][lo:hi] = x = np.hstack((x, pred[lo:hi])) if i + 1 == join else x
+            for i, (w, b) in enumerate(layers):
+                sums[i] = np.vstack((sums[i], x)).sum(axis=0)  # the running sum first: a mean's row order
+                if i < last:
+                    x = np.maximum(x @ w.T + b, 0.0)
+                    np.maximum(tops[i], x.max(axis=0), out=tops[i])
+                    x = np.hstack((x, pred[lo:hi])) if i + 1 == join else x
             yield None
-        (s_k, s_step), (p_k, p_step) = (grid_of_range(a.min(axis=0), a.max(axis=0)) for a in (sig, pred))
-        means = [np.concatenate((sig.mean(axis=0), pred.mean(axis=0))) if join == 0 else sig.mean(axis=0)]
-        means += [x.mean(axis=0) for x in xs]
-        tops = [x[:, : len(w)].max(axis=0) for x, (w, _) in zip(xs, layers, strict=False)]
+        (s_k, s_step), (p_k, p_step) = (grid_of_range(low, high) for low, high in ranges)
+        means = [total / n for total in sums]
         hidden = [np.where(t > 0, t, float(t.max()) or 1.0) * (HEADROOM / CODES) for t in tops]  # eq. (5)
         steps = [s_step, *hidden]
         if join >= 0:
