@@ -271,3 +271,19 @@ def test_bias_correction_centres_the_logits_on_the_calibration_rows(kind: str, t
     ]
     print(f"{kind}: mean logit error in accumulator units {np.abs(units.mean(axis=0)).max():.3f}")
     assert np.abs(units.mean(axis=0)).max() <= 0.5 + 1e-3
+
+
+def test_layers_that_could_overflow_or_lose_exactness_are_refused(trained: dict) -> None:
+    """A layer's multiplier, shift and bias codes are checked against the bounds that keep the int32
+    accumulator and the float64 registers exact (module docstring of quantize), naming the layer."""
+    _, q, _ = trained["latent_gvf"]
+    for key, bad in (
+        ("layer0/multiplier", lambda a: a.astype(np.int32)),
+        ("layer0/multiplier", lambda a: a + 2**22),
+        ("layer1/shift", lambda a: a * 0),
+        ("layer2/bias_q", lambda a: np.full_like(a, 2**31 - 1)),
+    ):
+        st = q.state_arrays()
+        st[key] = bad(st[key])
+        with pytest.raises(ValueError, match=key.split("/")[0]):
+            Int8Policy(st)
