@@ -262,10 +262,8 @@ def quantize(net: PolicyNet, cal: Calibration) -> ArrayDict:
     arrays: ArrayDict = {"meta": np.array(meta, dtype=np.int64), "input_offsets": np.array(cal.offsets),
                          "signals/step": cal.signal_step.copy(), "predictions/step": cal.prediction_step.copy()}  # fmt: skip
     for i, (w, b) in enumerate(_weights(net)):
-        la, at = (
-            _layer(w, b, steps[i], cal.mean_inputs[i], cal.mean_codes[i], (*cal.hidden_steps, None)[i]),
-            f"layer{i}/",
-        )
+        at = f"layer{i}/"
+        la = _layer(w, b, steps[i], cal.mean_inputs[i], cal.mean_codes[i], (*cal.hidden_steps, None)[i])
         arrays |= {f"{at}weight_q": la.weight_q, f"{at}bias_q": la.bias_q, f"{at}acc_scale": la.acc_scale}
         if la.multiplier is None:
             arrays[f"{at}dequant"] = la.acc_scale.astype(np.float32)
