@@ -174,9 +174,16 @@ class CalibrationRun:
         self.kind, self._layers = net.kind, _weights(net)
         self._done: Calibration | None = None
         self._bounds = [len(sig) * j // k for j in range(k + 1)]
-        self._sig: FloatArray = np.empty(sig.shape)  # the rows as copied, in float64
-        self._pred: FloatArray = np.empty(pred.shape)
-        self._run = self._steps(sig, pred, prediction_layer(net))
+        self._rows: list[tuple[FloatArray, FloatArray]] = []  # the chunks as copied, in float64 (arrays
+        self._run = self._steps(sig, pred, prediction_layer(net))  # of one chunk: no huge-page faults)
+
+    @property
+    def _sig(self) -> FloatArray:  # the rows as copied, every chunk read so far
+        return np.vstack([s for s, _ in self._rows])
+
+    @property
+    def _pred(self) -> FloatArray:
+        return np.vstack([p for _, p in self._rows])
 
     @property
     def steps(self) -> int:
@@ -203,25 +210,27 @@ class CalibrationRun:
 
     def _steps(self, signals: NDArray[Any], predictions: NDArray[Any], join: int
                ) -> Iterator[Calibration | None]:  # fmt: skip
-        layers, sig, pred, n = self._layers, self._sig, self._pred, len(self._sig)
+        layers, n, rows = self._layers, self._bounds[-1], self._rows
         chunks, last = list(itertools.pairwise(self._bounds)), len(layers) - 1
         sums = [np.zeros(w.shape[1]) for w, _ in layers]  # each layer's input summed over the rows, in order
         tops = [np.zeros(len(w)) for w, _ in layers[:-1]]  # each hidden layer's largest outputs
-        ranges = [(np.full(a.shape[1], np.inf), np.full(a.shape[1], -np.inf)) for a in (sig, pred)]
+        ranges = [(np.full(a.shape[1], np.inf), np.full(a.shape[1], -np.inf)) for a in (signals, predictions)]
         for lo, hi in chunks:  # the float pass: per step, all of its work on one chunk's rows
-            sig[lo:hi], pred[lo:hi] = signals[lo:hi], predictions[lo:hi]
-            if not (np.isfinite(sig[lo:hi]).all() and np.isfinite(pred[lo:hi]).all()):
+            rows.append(
+                (sig := signals[lo:hi].astype(np.float64), pred := predictions[lo:hi].astype(np.float64))
+            )
+            if not (np.isfinite(sig).all() and np.isfinite(pred).all()):
                 raise ValueError(f"calibration rows {lo}..{hi - 1} hold non-finite values")
-            for (low, high), rows in zip(ranges, (sig[lo:hi], pred[lo:hi]), strict=True):
-                np.minimum(low, rows.min(axis=0), out=low)
-                np.maximum(high, rows.max(axis=0), out=high)
-            x = np.hstack((sig[lo:hi], pred[lo:hi])) if join == 0 else sig[lo:hi]
+            for (low, high), part in zip(ranges, rows[-1], strict=True):
+                np.minimum(low, part.min(axis=0), out=low)
+                np.maximum(high, part.max(axis=0), out=high)
+            x = np.hstack((sig, pred)) if join == 0 else sig
             for i, (w, b) in enumerate(layers):
                 sums[i] = np.vstack((sums[i], x)).sum(axis=0)  # the running sum first: a mean's row order
                 if i < last:
                     x = np.maximum(x @ w.T + b, 0.0)
                     np.maximum(tops[i], x.max(axis=0), out=tops[i])
-                    x = np.hstack((x, pred[lo:hi])) if i + 1 == join else x
+                    x = np.hstack((x, pred)) if i + 1 == join else x
             yield None
         (s_k, s_step), (p_k, p_step) = (grid_of_range(low, high) for low, high in ranges)
         means = [total / n for total in sums]
@@ -229,11 +238,11 @@ class CalibrationRun:
         steps = [s_step, *hidden]
         if join >= 0:
             steps[join] = np.concatenate((steps[join], p_step))
-        p_codes, c_sum = input_codes(pred, 1.0 / p_step, p_k), np.zeros(len(means[0]))
+        p_codes, c_sum = input_codes(self._pred, 1.0 / p_step, p_k), np.zeros(len(means[0]))
         wq0 = _layer(*layers[0], steps[0], means[0], means[0], None).w  # its Wq (eq. 6) needs the grid only
         acc = np.empty((n, len(wq0)))
-        for lo, hi in chunks:  # the int8 pass through layer 0
-            c = input_codes(sig[lo:hi], 1.0 / s_step, s_k)
+        for (lo, hi), (sig, _) in zip(chunks, rows, strict=True):  # the int8 pass through layer 0
+            c = input_codes(sig, 1.0 / s_step, s_k)
             c = np.hstack((c, p_codes[lo:hi])) if join == 0 else c
             c_sum += c.sum(axis=0)  # integers: exact in any order
             if last:
