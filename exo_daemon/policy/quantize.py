@@ -157,7 +157,7 @@ class CalibrationRun:
     """:func:`calibrate` in bounded steps, for the rebuilds inside the real-time loop (docs/method.md §4).
 
     One pass of the deployed net over 1000 rows costs about 10 ms of CPU, twice a learning tick's budget
-    (p99 ≤ 5 ms); no step takes much over 1 ms. With ``K = ⌈N / chunk⌉`` chunks, :meth:`advance` does one
+    (p99 ≤ 5 ms); a step does one chunk's work (about 1 ms warm). With ``K = ⌈N / chunk⌉`` chunks, :meth:`advance` does one
     of ``2K + L − 1`` steps (``L`` layers): K float (a chunk's rows copied, then through the float layers),
     K int8 through the wide first layer, one per hidden layer. The result is :func:`calibrate`'s on the
     weights at the start and the rows as copied (min, max, integer sums and in-order means are exact)."""
