@@ -148,9 +148,8 @@ class LearnerConfig:
     ``fixed_layers``: when the pipeline starts from a trained model (``policy.init``, ``--init``, the lopo
     ``adapted`` pass), its nets' first ``fixed_layers`` linear layers keep the model's weights and only
     the later ones learn from the user's selections; a net that starts untrained learns every layer
-    (docs/method.md §5). Such a net's builds re-quantize only the layers that learn and advance the
-    running recalibration on every ``fixed_recalibrate_every``-th build (the CPU budget of
-    docs/method.md §4).
+    (docs/method.md §5). Such a net's builds advance the running recalibration on every
+    ``fixed_recalibrate_every``-th build only (the CPU budget of docs/method.md §4).
     """
 
     buffer_capacity: int = field(default=1000, metadata={"range": (1, 10_000_000)})

@@ -11,7 +11,7 @@ side by side (:class:`.int8.Int8Ensemble`), each member's logits bit for bit its
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,10 +22,10 @@ from numpy.typing import NDArray
 from exo_daemon.config import Config
 from exo_daemon.state.arrays import Arrays
 
-from .int8 import Int8Ensemble, Int8Policy
+from .int8 import Int8Policy
 from .learner import ContinualLearner
 from .nets import WINDOWED_KINDS, PolicyNet, build_net
-from .quantize import CalibrationRun
+from .quantize import CalibrationRun, Rows
 
 FloatArray = NDArray[np.float64]
 #: Rows of one calibration pass per int8 build (docs/method.md §4).
@@ -33,6 +33,32 @@ CALIBRATION_CHUNK = 256
 #: Seed offset between the members of an ensemble (``policy.members``, docs/method.md §4): member m
 #: draws its initial weights, replay and training shuffles from the seeds + m × this.
 MEMBER_SEED_STRIDE = 1000
+
+
+class Int8Ensemble:
+    """The K int8 builds of one net (an ensemble's members, docs/method.md §4); one thread owns it."""
+
+    __slots__ = ("members",)
+
+    def __init__(self, members: Sequence[Int8Policy]) -> None:  # builds of one net, else ValueError
+        for m in members:
+            self._check(m, members[0])
+        self.members = list(members)
+
+    @staticmethod
+    def _check(a: Int8Policy, b: Int8Policy) -> None:
+        if (a.kind, a.pred_layer, [la.weight_q.shape for la in a.layers]) != (
+                b.kind, b.pred_layer, [la.weight_q.shape for la in b.layers]):  # fmt: skip
+            raise ValueError("an ensemble's members must be int8 builds of one net")
+
+    def swap(self, member: int, build: Int8Policy) -> None:
+        """Member ``member`` decides with ``build`` from now on (a build of the same net, else ValueError)."""
+        self._check(build, self.members[0])
+        self.members[member] = build
+
+    def logits(self, signals: Rows, predictions: Rows) -> NDArray[np.float32]:
+        """float32 logits ``[K, n_terrains]`` of one sample, one row per member (checks as one's)."""
+        return np.stack([m.logits(signals, predictions) for m in self.members])
 
 
 def member_name(net: str, member: int) -> str:
@@ -183,8 +209,8 @@ class PolicyEnsemble:
         :data:`CALIBRATION_CHUNK` rows of one pass, the build where it finishes quantizes on its
         :class:`Calibration`, and the next build starts the next one; so no tick pays for a whole pass
         (docs/method.md §4). Where the learner keeps leading layers fixed (a start from a model,
-        docs/method.md §5), a build re-quantizes only the layers that learn and advances the
-        recalibration on every ``fixed_recalibrate_every``-th build. A first build (``version`` 0),
+        docs/method.md §5), a build advances the recalibration on every ``fixed_recalibrate_every``-th
+        build only. A first build (``version`` 0),
         ``full`` (a checkpoint restore) and a build without a calibration calibrate at once instead
         (:meth:`Int8Policy.from_float`) and drop a running recalibration: on the replay rows, or, before
         the first labelled sample, on the member's start-up rows, as the pipeline was built.
@@ -194,20 +220,20 @@ class PolicyEnsemble:
         n, fixed = min(len(buf), cfg.calibration_samples), unit.learner.fixed_layers
         # The reservoir already is a uniform sample of the stream; its first n rows need no extra
         # draw, so calibrating does not disturb the learner's random sequence.
-        if full or unit.version == 0 or not unit.int8.can_requantize:
+        if full or unit.version == 0 or unit.int8.calibration is None:
             unit.recalibration = None
             signals, predictions = (buf.signals[:n], buf.predictions[:n]) if n else self._start_rows(unit)
-            unit.int8 = Int8Policy.from_float(unit.net, signals, predictions, fixed)
+            unit.int8 = Int8Policy.from_float(unit.net, signals, predictions)
         else:
             every = cfg.fixed_recalibrate_every if fixed else 1
             cal = None
             if unit.version % every == 0:
                 run = unit.recalibration
-                if run is None or run.done:  # snapshots the weights, copies the rows (into the last run's)
+                if run is None or run.done:  # snapshots the weights; copies the rows as its chunks come
                     rows = (buf.signals[:n], buf.predictions[:n])
-                    run = unit.recalibration = CalibrationRun(unit.net, *rows, CALIBRATION_CHUNK, recycle=run)
+                    run = unit.recalibration = CalibrationRun(unit.net, *rows, CALIBRATION_CHUNK)
                 cal = run.advance()  # a new Calibration when it finishes
-            unit.int8 = unit.int8.requantized(unit.net, cal, fixed)
+            unit.int8 = unit.int8.requantized(unit.net, cal)
         unit.version += 1
         if len(self.keys) > 1:  # now, while learning, rather than in the next tick's decision
             self.stack()

@@ -3,25 +3,21 @@ in float64 (exact), :meth:`Int8Policy.logits_batch` as literal int8 × int8 → 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import torch
 from numpy.typing import NDArray
 
 from . import quantize as build
 from .nets import NET_KINDS, PolicyNet
-from .quantize import CODES, ArrayDict, Calibration, Layer, read_only
-
-Rows = NDArray[np.floating[Any]]
+from .quantize import CODES, ArrayDict, Calibration, Layer, Rows, read_only
 
 
 class Int8Policy:
     """An int8-quantized policy net, immutable (the daemon swaps builds by reference); build with
     :meth:`from_float`, or load :meth:`state_arrays`."""
 
-    __slots__ = ("_arrays", "_cal", "_frozen", "_grids", "dequant", "kind", "layers", "n_predictions",
+    __slots__ = ("_arrays", "_frozen", "_grids", "calibration", "dequant", "kind", "layers", "n_predictions",
                  "n_signals", "n_terrains", "pred_layer")  # fmt: skip
 
     def __init__(self, arrays: ArrayDict, calibration: Calibration | None = None) -> None:
@@ -48,7 +44,8 @@ class Int8Policy:
             n_in = len(layer.weight_q)
         if n_in != n_t or dequant.shape != (n_t,) or dequant.dtype != np.float32:
             raise ValueError(f"the last layer must have {n_t} outputs and a float32 [{n_t}] dequant scale")
-        self._arrays, self._cal, self.layers, self.dequant = arrays, calibration, tuple(layers), dequant
+        self._arrays, self.calibration = arrays, calibration
+        self.layers, self.dequant = tuple(layers), dequant
         self._grids = tuple((read_only(1.0 / s), k) for s, k in zip(steps, offsets, strict=True))
         self.kind, self.n_signals, self.n_predictions, self.n_terrains = NET_KINDS[kind_i], n_s, n_p, n_t
         self.pred_layer, self._frozen = join, True
@@ -56,11 +53,10 @@ class Int8Policy:
     @staticmethod
     def _layer(arrays: ArrayDict, i: int, hidden: bool) -> Layer:
         at = f"layer{i}/"
+        w, bias, scale = (arrays[at + name] for name in ("weight_q", "bias_q", "acc_scale"))
         mult, shift = (arrays[f"{at}multiplier"], int(arrays[f"{at}shift"][0])) if hidden else (None, 0)
         try:
-            return Layer(
-                arrays[f"{at}weight_q"], arrays[f"{at}bias_q"], arrays[f"{at}acc_scale"], mult, shift
-            )
+            return Layer(w, bias, scale, mult, shift)
         except ValueError as err:
             raise ValueError(f"layer{i}: {err}") from None
 
@@ -70,22 +66,14 @@ class Int8Policy:
         object.__setattr__(self, name, value)
 
     @classmethod
-    def from_float(cls, net: PolicyNet, calib_signals: Rows, calib_predictions: Rows, fixed: int = 0
-                   ) -> Int8Policy:  # fmt: skip
-        """``net`` on grids calibrated on the rows (the replay buffer); ``fixed`` is unused (every layer)."""
+    def from_float(cls, net: PolicyNet, calib_signals: Rows, calib_predictions: Rows) -> Int8Policy:
+        """``net`` on grids calibrated on the rows (the replay buffer)."""
         cal = build.calibrate(net, calib_signals, calib_predictions)
         return cls(build.quantize(net, cal), cal)
 
-    @property
-    def can_requantize(self) -> bool:
-        """True if :meth:`requantized` can rebuild from this build (it was made by :meth:`from_float`)."""
-        return self._cal is not None
-
-    def requantized(self, net: PolicyNet, calibration: Calibration | None = None, fixed: int = 0
-                    ) -> Int8Policy:  # fmt: skip
-        """``net``'s weights on this build's grids or a newer ``calibration`` (no pass over data; ``fixed``:
-        unused)."""
-        if (cal := calibration if calibration is not None else self._cal) is None:
+    def requantized(self, net: PolicyNet, calibration: Calibration | None = None) -> Int8Policy:
+        """``net``'s weights on this build's grids or a newer ``calibration`` (no pass over data)."""
+        if (cal := calibration if calibration is not None else self.calibration) is None:
             raise ValueError("this int8 policy carries no calibration (loaded from arrays): use from_float")
         return type(self)(build.quantize(net, cal), cal)
 
@@ -95,11 +83,9 @@ class Int8Policy:
 
     def _checked(self, signals: Rows, predictions: Rows, batch: bool) -> tuple[Rows, Rows]:
         """The inputs, if of this net's shapes (one sample, or ``batch``: as many rows of each) and finite."""
-        sig, pred = np.asarray(signals), np.asarray(predictions)
-        build.check_rows("signals", sig, self.n_signals, batch)
-        build.check_rows("predictions", pred, self.n_predictions, batch)
-        if (batch and len(sig) != len(pred)) or not (np.isfinite(sig).all() and np.isfinite(pred).all()):
-            raise ValueError(f"need finite signals and predictions, as many rows of each; got {sig.shape}")
+        sig, pred = build.check_rows(signals, predictions, self.n_signals, self.n_predictions, batch)
+        if not (np.isfinite(sig).all() and np.isfinite(pred).all()):
+            raise ValueError("need finite signals and predictions")
         return sig, pred
 
     def logits(self, signals: Rows, predictions: Rows) -> NDArray[np.float32]:
@@ -135,36 +121,3 @@ class Int8Policy:
         """float32 logits ``[N, n_terrains]`` by the literal int8 × int8 → int32 scheme."""
         _, acc = self.int8_activations_batch(signals, predictions)
         return np.multiply(acc, self.dequant, dtype=np.float32)
-
-
-def torch_logits(net: PolicyNet, signals: Rows, predictions: Rows) -> NDArray[np.float32]:
-    """float32 logits of the float net for ``[N, ·]`` numpy inputs (reference for tests and benchmarks)."""
-    with torch.inference_mode():
-        s, p = (torch.as_tensor(np.asarray(a, dtype=np.float32)) for a in (signals, predictions))
-        return np.array(net(s, p).numpy())
-
-
-class Int8Ensemble:
-    """The K int8 builds of one net (an ensemble's members, docs/method.md §4); one thread owns it."""
-
-    __slots__ = ("members",)
-
-    def __init__(self, members: Sequence[Int8Policy]) -> None:  # builds of one net, else ValueError
-        for m in members:
-            self._check(m, members[0])
-        self.members = list(members)
-
-    @staticmethod
-    def _check(a: Int8Policy, b: Int8Policy) -> None:
-        if (a.kind, a.pred_layer, [la.weight_q.shape for la in a.layers]) != (
-                b.kind, b.pred_layer, [la.weight_q.shape for la in b.layers]):  # fmt: skip
-            raise ValueError("an ensemble's members must be int8 builds of one net")
-
-    def swap(self, member: int, build: Int8Policy) -> None:
-        """Member ``member`` decides with ``build`` from now on (a build of the same net, else ValueError)."""
-        self._check(build, self.members[0])
-        self.members[member] = build
-
-    def logits(self, signals: Rows, predictions: Rows) -> NDArray[np.float32]:
-        """float32 logits ``[K, n_terrains]`` of one sample, one row per member (checks as one's)."""
-        return np.stack([m.logits(signals, predictions) for m in self.members])

@@ -29,8 +29,11 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
+from typing import Any
 
+import numpy as np
 import torch
+from numpy.typing import NDArray
 from torch import Tensor, nn
 from torch.nn import functional
 
@@ -144,3 +147,12 @@ def prediction_layer(net: PolicyNet) -> int:
 def probs(logits: Tensor) -> Tensor:
     """Terrain probabilities from logits (softmax over the last axis)."""
     return torch.softmax(logits, dim=-1)
+
+
+def torch_logits(
+    net: PolicyNet, signals: NDArray[np.floating[Any]], predictions: NDArray[np.floating[Any]]
+) -> NDArray[np.float32]:
+    """float32 logits of the float net for ``[N, ·]`` numpy inputs (reference for tests and benchmarks)."""
+    with torch.inference_mode():
+        s, p = (torch.as_tensor(np.asarray(a, dtype=np.float32)) for a in (signals, predictions))
+        return np.array(net(s, p).numpy())

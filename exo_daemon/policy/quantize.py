@@ -40,6 +40,7 @@ from numpy.typing import NDArray
 from .nets import NET_KINDS, PolicyNet, prediction_layer
 
 ArrayDict = dict[str, NDArray[Any]]
+Rows = NDArray[np.floating[Any]]  # [N, columns] or one sample's [columns]
 FloatArray = NDArray[np.float64]
 CODES, QMAX, M_BITS = 255, 127, 22  # codes c in 0..255 (int8 q = c − 128); weights ±127; M < 2**22
 EXACT, HEADROOM, BIAS_LIMIT = 2**53, 1.2, 2**30  # float64 holds every integer below EXACT
@@ -106,10 +107,15 @@ class Calibration:
     mean_codes: tuple[FloatArray, ...]
 
 
-def check_rows(name: str, a: NDArray[Any], n: int, batch: bool) -> None:
-    """ValueError unless ``a`` is ``[N, n]`` (``batch``) or ``[n]``."""
-    if (a.ndim != 2 or a.shape[1] != n) if batch else a.shape != (n,):
-        raise ValueError(f"{name} must have shape {f'[N, {n}]' if batch else f'[{n}]'}; got {a.shape}")
+def check_rows(sig: Rows, pred: Rows, n_s: int, n_p: int, batch: bool, name: str = "") -> tuple[Rows, Rows]:
+    """The rows as arrays; ValueError unless ``[N, n_s]`` and ``[N, n_p]`` (``batch``), else ``[n_s]``, ``[n_p]``."""
+    rows = np.asarray(sig), np.asarray(pred)
+    for what, a, n in zip((f"{name}signals", f"{name}predictions"), rows, (n_s, n_p), strict=True):
+        if (a.ndim != 2 or a.shape[1] != n) if batch else a.shape != (n,):
+            raise ValueError(f"{what} must have shape {f'[N, {n}]' if batch else f'[{n}]'}; got {a.shape}")
+    if batch and len(rows[0]) != len(rows[1]):
+        raise ValueError(f"need as many signal as prediction rows; got {len(rows[0])}, {len(rows[1])}")
+    return rows
 
 
 def input_codes(x: NDArray[Any], inv_step: FloatArray, k: int) -> FloatArray:
@@ -142,13 +148,11 @@ def _layer(w: FloatArray, b: FloatArray, step: FloatArray, x_mean: FloatArray, c
     return Layer(wq.astype(np.int8), bq.astype(np.int32), scale, mult, sh)
 
 
-def _weights(net: PolicyNet) -> list[tuple[FloatArray, FloatArray]]:
-    return [(m.weight.detach().numpy().astype(np.float64), m.bias.detach().numpy().astype(np.float64))
-            for m in net.linear_layers()]  # fmt: skip  # every layer's (W, b) as float64 copies
+def _weights(net: PolicyNet) -> list[tuple[FloatArray, FloatArray]]:  # every (W, b) in float64, copies
+    return [(m.weight.detach().double().numpy(), m.bias.detach().double().numpy()) for m in net.linear_layers()]  # fmt: skip
 
 
-def calibrate(net: PolicyNet, signals: NDArray[np.floating], predictions: NDArray[np.floating]
-              ) -> Calibration:  # fmt: skip
+def calibrate(net: PolicyNet, signals: Rows, predictions: Rows) -> Calibration:
     """Measure ``net``'s grids and mean inputs on rows ``[N, n_signals]`` and ``[N, n_predictions]``."""
     return CalibrationRun(net, signals, predictions, chunk=max(1, np.size(signals))).run()  # one chunk
 
@@ -162,13 +166,10 @@ class CalibrationRun:
     K int8 through the wide first layer, one per hidden layer. The result is :func:`calibrate`'s on the
     weights at the start and the rows as copied (min, max, integer sums and in-order means are exact)."""
 
-    def __init__(self, net: PolicyNet, signals: NDArray[np.floating], predictions: NDArray[np.floating],
-                 chunk: int, recycle: CalibrationRun | None = None) -> None:  # fmt: skip
-        """Snapshot ``net``'s weights; the rows (N >= 1) are copied as their chunks come. ``recycle``: unused."""
-        sig, pred = np.asarray(signals), np.asarray(predictions)
-        check_rows("calib_signals", sig, net.n_signals, batch=True)
-        check_rows("calib_predictions", pred, net.n_predictions, batch=True)
-        if not 1 <= len(sig) == len(pred) or chunk < 1:
+    def __init__(self, net: PolicyNet, signals: Rows, predictions: Rows, chunk: int) -> None:
+        """Snapshot ``net``'s weights; the rows (N >= 1) are copied as their chunks come."""
+        sig, pred = check_rows(signals, predictions, net.n_signals, net.n_predictions, True, "calib_")
+        if len(sig) < 1 or chunk < 1:
             raise ValueError(f"need N >= 1 rows of both and chunk >= 1; got {len(sig)}, {len(pred)}, {chunk}")
         k = -(-len(sig) // chunk)
         self.kind, self._layers = net.kind, _weights(net)
@@ -176,14 +177,6 @@ class CalibrationRun:
         self._bounds = [len(sig) * j // k for j in range(k + 1)]
         self._rows: list[tuple[FloatArray, FloatArray]] = []  # the chunks as copied, in float64 (arrays
         self._run = self._steps(sig, pred, prediction_layer(net))  # of one chunk: no huge-page faults)
-
-    @property
-    def _sig(self) -> FloatArray:  # the rows as copied, every chunk read so far
-        return np.vstack([s for s, _ in self._rows])
-
-    @property
-    def _pred(self) -> FloatArray:
-        return np.vstack([p for _, p in self._rows])
 
     @property
     def steps(self) -> int:
@@ -208,8 +201,7 @@ class CalibrationRun:
             self._done = next(self._run)
         return self._done
 
-    def _steps(self, signals: NDArray[Any], predictions: NDArray[Any], join: int
-               ) -> Iterator[Calibration | None]:  # fmt: skip
+    def _steps(self, signals: Rows, predictions: Rows, join: int) -> Iterator[Calibration | None]:
         layers, n, rows = self._layers, self._bounds[-1], self._rows
         chunks, last = list(itertools.pairwise(self._bounds)), len(layers) - 1
         sums = [np.zeros(w.shape[1]) for w, _ in layers]  # each layer's input summed over the rows, in order
@@ -238,7 +230,8 @@ class CalibrationRun:
         steps = [s_step, *hidden]
         if join >= 0:
             steps[join] = np.concatenate((steps[join], p_step))
-        p_codes, c_sum = input_codes(self._pred, 1.0 / p_step, p_k), np.zeros(len(means[0]))
+        p_codes = input_codes(np.vstack([p for _, p in rows]), 1.0 / p_step, p_k)
+        c_sum = np.zeros(len(means[0]))
         wq0 = _layer(*layers[0], steps[0], means[0], means[0], None).w  # its Wq (eq. 6) needs the grid only
         acc = np.empty((n, len(wq0)))
         for (lo, hi), (sig, _) in zip(chunks, rows, strict=True):  # the int8 pass through layer 0

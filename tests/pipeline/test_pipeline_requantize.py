@@ -32,7 +32,7 @@ class OneShotEvery16(PolicyEnsemble):
 
     def requantize(self, key: str, full: bool = False) -> None:
         unit = self.units[key]
-        if full or unit.version % 16 == 0 or not unit.int8.can_requantize:
+        if full or unit.version % 16 == 0 or unit.int8.calibration is None:
             buf = unit.learner.buffer
             n = min(len(buf), self.cfg.calibration_samples)
             unit.int8 = Int8Policy.from_float(unit.net, buf.signals[:n], buf.predictions[:n])
@@ -81,20 +81,23 @@ def test_builds_advance_one_step_and_swap_in_the_finished_calibration(
     for s, y in zip(sets, labels, strict=True):
         pipe.infer(s)
         pipe.learn_gvfs()
-        before, cal_before, advances[0] = unit.version, unit.int8._cal, 0
+        before, cal_before, advances[0] = unit.version, unit.int8.calibration, 0
         pipe.learn(y)
         run = unit.recalibration
         if unit.version == before:
-            assert advances[0] == 0 and unit.int8._cal is cal_before
+            assert advances[0] == 0 and unit.int8.calibration is cal_before
             continue
         assert advances[0] == (before > 0), "a build advanced the recalibration more than one step"
-        if before > 0 and unit.int8._cal is not cal_before:  # this build finished the run
-            assert run is not None and run.done and run.advance() is unit.int8._cal
+        if before > 0 and unit.int8.calibration is not cal_before:  # this build finished the run
+            assert run is not None and run.done and run.advance() is unit.int8.calibration
             swaps.append(before)
             if len(swaps) % 4 == 1:  # the one-shot calibration of the start's weights on the rows as read
-                start_net, rows = starts[id(run)], (run._sig, run._pred)
+                start_net, rows = (
+                    starts[id(run)],
+                    tuple(np.vstack(part) for part in zip(*run._rows, strict=True)),
+                )
                 want = calibrate(start_net, *rows)
-                got = unit.int8._cal
+                got = unit.int8.calibration
                 assert got.offsets == want.offsets
                 np.testing.assert_array_equal(got.signal_step, want.signal_step)
                 pairs = zip(
@@ -200,7 +203,7 @@ def test_with_fixed_layers_builds_advance_the_recalibration_every_kth_build(
             continue
         builds += 1
         assert advances[0] == (before > 0 and before % 3 == 0), before
-        if unit.int8._cal is not prev._cal:
+        if unit.int8.calibration is not prev.calibration:
             swaps.append(before)
         else:  # the fixed layer on the same grids: the same arrays
             np.testing.assert_array_equal(unit.int8.layers[0].bias_q, prev.layers[0].bias_q)

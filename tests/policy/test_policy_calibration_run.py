@@ -138,7 +138,7 @@ def test_bad_rows_are_refused(nets: dict) -> None:
         CalibrationRun(net, buf.signals[:, :-1], buf.predictions, chunk=64)
     with pytest.raises(ValueError, match="N >= 1"):
         CalibrationRun(net, buf.signals[:0], buf.predictions[:0], chunk=64)
-    with pytest.raises(ValueError, match="N >= 1"):
+    with pytest.raises(ValueError, match="as many signal as prediction rows"):
         CalibrationRun(net, buf.signals[:10], buf.predictions[:9], chunk=64)
     with pytest.raises(ValueError, match="chunk"):
         CalibrationRun(net, buf.signals, buf.predictions, chunk=0)

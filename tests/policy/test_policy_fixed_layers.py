@@ -74,9 +74,9 @@ def test_int8_rebuilds_of_a_fixed_layer_net_are_fresh_quantizations() -> None:
     _feed(lrn, 40, seed=5)
     rows = lrn.calibration_arrays(200)
     cal = calibrate(net, *rows)  # what from_float calibrates on: the same grids
-    built = Int8Policy.from_float(net, *rows, fixed=1)
+    built = Int8Policy.from_float(net, *rows)
     _feed(lrn, 10, seed=6)  # layer 0 fixed: its arrays stay, the later ones move
-    again = built.requantized(net, fixed=1)
+    again = built.requantized(net)
     np.testing.assert_array_equal(again.layers[0].weight_q, built.layers[0].weight_q)
     assert not np.array_equal(again.layers[1].weight_q, built.layers[1].weight_q)
     unfixed = built.requantized(net)
@@ -88,13 +88,13 @@ def test_int8_rebuilds_of_a_fixed_layer_net_are_fresh_quantizations() -> None:
     got = again.state_arrays()
     with torch.no_grad():  # layer 0 changed after all: quantized again, not taken over
         net.linear_layers()[0].weight[0, 0] += 0.25
-    moved = again.requantized(net, fixed=1).state_arrays()
+    moved = again.requantized(net).state_arrays()
     fresh = quantize(net, cal)
     assert not np.array_equal(moved["layer0/weight_q"], got["layer0/weight_q"])
     assert all(np.array_equal(moved[k], v) for k, v in fresh.items())
     _feed(lrn, 10, seed=7)
     cal2 = calibrate(net, *lrn.calibration_arrays(200))
-    newer = again.requantized(net, cal2, fixed=1)  # another calibration: every layer on its grids
+    newer = again.requantized(net, cal2)  # another calibration: every layer on its grids
     assert not np.array_equal(newer.state_arrays()["layer0/bias_q"], moved["layer0/bias_q"])
     assert all(np.array_equal(newer.state_arrays()[k], v) for k, v in quantize(net, cal2).items())
     x = rows[0][:20]

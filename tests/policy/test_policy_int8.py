@@ -13,9 +13,9 @@ from safetensors.numpy import load_file, save_file
 
 from exo_daemon.config.schema import PolicyConfig
 from exo_daemon.policy.backprop import BatchGradient
-from exo_daemon.policy.int8 import Int8Policy, torch_logits
+from exo_daemon.policy.int8 import Int8Policy
 from exo_daemon.policy.learner import FlatAdam, flatten_parameters
-from exo_daemon.policy.nets import NET_KINDS, PolicyNet, build_net
+from exo_daemon.policy.nets import NET_KINDS, PolicyNet, build_net, torch_logits
 from exo_daemon.policy.replay import ReservoirBuffer
 
 N_S, N_T, PRED_SCALE = 30, 7, 1 / (1 - 0.94)  # predictions as raw discounted sums: ~17x the signals

@@ -10,7 +10,8 @@ import torch
 from conftest import toy_terrains
 
 from exo_daemon.config.schema import PolicyConfig
-from exo_daemon.policy.int8 import Int8Ensemble, Int8Policy
+from exo_daemon.policy.ensemble import Int8Ensemble
+from exo_daemon.policy.int8 import Int8Policy
 from exo_daemon.policy.nets import NET_KINDS, PolicyNet, build_net
 
 N_S, N_T = 30, 7
@@ -23,7 +24,7 @@ def _members(kind: str, k: int = 3) -> tuple[list[PolicyNet], tuple[Int8Policy, 
     p = np.concatenate((p, 0.5 * p), axis=1) if n_p > N_S else p
     nets = [build_net(kind, N_S, n_p, N_T, PolicyConfig(seed=m)) for m in range(k)]
     builds = tuple(
-        Int8Policy.from_float(net, s[200 * m : 200 * m + 200], p[200 * m : 200 * m + 200], fixed=1)
+        Int8Policy.from_float(net, s[200 * m : 200 * m + 200], p[200 * m : 200 * m + 200])
         for m, net in enumerate(nets)
     )
     return nets, builds, s[800:], p[800:]

@@ -18,8 +18,8 @@ import torch
 
 from exo_daemon.config import config_from_dict
 from exo_daemon.pipeline import Pipeline
-from exo_daemon.policy.int8 import Int8Policy, torch_logits
-from exo_daemon.policy.nets import PolicyNet, build_net
+from exo_daemon.policy.int8 import Int8Policy
+from exo_daemon.policy.nets import PolicyNet, build_net, torch_logits
 from exo_daemon.sample_set import SampleSet
 from firmware_sim.gait import simulate, values_by_name
 from firmware_sim.participant import participant
@@ -195,7 +195,7 @@ def test_requantized_follows_new_weights(trained: dict) -> None:
 def test_requantized_needs_a_calibrated_build_of_the_same_net(trained: dict) -> None:
     unit = trained["pipe"].policies["latent_gvf"]
     loaded = Int8Policy(unit.int8.state_arrays())
-    assert not loaded.can_requantize and unit.int8.can_requantize
+    assert loaded.calibration is None and unit.int8.calibration is not None
     with pytest.raises(ValueError, match="calibration"):
         loaded.requantized(unit.net)
     other = build_net("control", unit.net.n_signals, unit.net.n_predictions, 7, trained["pipe"].config.policy)

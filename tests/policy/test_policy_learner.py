@@ -13,9 +13,9 @@ from safetensors.numpy import load_file, save_file
 from exo_daemon.config import ConfigError, config_from_dict
 from exo_daemon.config.schema import LearnerConfig, PolicyConfig
 from exo_daemon.policy.backprop import BatchGradient
-from exo_daemon.policy.int8 import Int8Policy, torch_logits
+from exo_daemon.policy.int8 import Int8Policy
 from exo_daemon.policy.learner import ContinualLearner, FlatAdam, flatten_parameters
-from exo_daemon.policy.nets import NET_KINDS, PolicyNet, build_net
+from exo_daemon.policy.nets import NET_KINDS, PolicyNet, build_net, torch_logits
 
 N_S, N_T = 10, 4
 
