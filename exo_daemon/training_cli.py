@@ -28,7 +28,7 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register the ``train`` subcommand."""
     from exo_daemon.evaluation import cli as eval_cli
     from exo_daemon.evaluation import sources
-    from exo_daemon.evaluation.cli import DEFAULT_HUGADB
+    from exo_daemon.evaluation.cli import HUGADB_ENV
 
     p: argparse.ArgumentParser = subparsers.add_parser(
         "train",
@@ -36,7 +36,7 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
     p.add_argument("--dataset", required=True, choices=sources.DATASETS)
-    p.add_argument("--data", metavar="DIR", help=f"dataset folder (hugadb default: {DEFAULT_HUGADB})")
+    p.add_argument("--data", metavar="DIR", help=f"dataset folder (hugadb default: ${HUGADB_ENV})")
     p.add_argument("--out", metavar="MODEL", required=True, help=f"the model file to write ({MODEL_SUFFIX})")
     p.add_argument("--montage", choices=eval_cli.MONTAGES, help=eval_cli.MONTAGE_HELP)
     p.add_argument("--config", metavar="PATH", help="a config file instead of the dataset's packaged one")
@@ -67,9 +67,7 @@ def run_train(args: argparse.Namespace) -> int:
     from exo_daemon.training import train
 
     try:
-        data = args.data or (eval_cli.DEFAULT_HUGADB if args.dataset == "hugadb" else "")
-        if args.dataset != "synthetic" and not data:
-            raise sources.SourceError(f"--dataset {args.dataset} needs --data DIR")
+        data = eval_cli.dataset_folder(args)
         if args.jobs < 1:
             raise sources.SourceError("--jobs must be >= 1")
         config = eval_cli._config(args)

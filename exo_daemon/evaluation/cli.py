@@ -16,6 +16,7 @@ Exit status: 0 all participants ran, 1 some failed (the report covers the rest),
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import time
@@ -33,9 +34,21 @@ from . import sources, variant
 
 PROTOCOLS = ("prequential", "split", "lopo", "frozen")  # --protocol: one function each in .protocols
 ALL_NETS = ("control", "input_gvf", "latent_gvf", *variant.VARIANT_NETS, "windowed_latent_gvf")
-DEFAULT_HUGADB = "../shared/data/hugadb"
+HUGADB_ENV = "EXO_HUGADB"  # the HuGaDB folder when --data is not given (scripts/fetch-hugadb.sh fetches it)
 MONTAGES = ("full", "acc_emg")
 MONTAGE_HELP = "HuGaDB montage (--dataset hugadb, or logs recorded from HuGaDB; default full)"
+
+
+def dataset_folder(args: argparse.Namespace) -> str:
+    """``--data``; for hugadb without it, ``$EXO_HUGADB``; empty for synthetic. None given: refused."""
+    data = args.data or (os.environ.get(HUGADB_ENV, "") if args.dataset == "hugadb" else "")
+    if args.dataset == "hugadb" and not data:
+        raise sources.SourceError(
+            f"--dataset hugadb needs --data DIR or {HUGADB_ENV}=DIR (bash scripts/fetch-hugadb.sh DIR fetches it)"
+        )
+    if args.dataset != "synthetic" and not data:
+        raise sources.SourceError(f"--dataset {args.dataset} needs --data DIR")
+    return str(data)
 
 
 def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -46,7 +59,7 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
     p.add_argument("--dataset", required=True, choices=sources.DATASETS)
-    p.add_argument("--data", metavar="DIR", help=f"dataset folder (hugadb default: {DEFAULT_HUGADB})")
+    p.add_argument("--data", metavar="DIR", help=f"dataset folder (hugadb default: ${HUGADB_ENV})")
     p.add_argument("--out", metavar="DIR", required=True, help="where the report and figures go")
     p.add_argument("--montage", choices=MONTAGES, help=MONTAGE_HELP)
     p.add_argument("--participants", nargs="+", metavar="ID", help="participant ids (default: all)")
@@ -328,9 +341,7 @@ def run_eval(args: argparse.Namespace) -> int:
     try:
         if args.seeds < 1 or args.jobs < 1 or (args.max_steps is not None and args.max_steps < 2):
             raise sources.SourceError("--seeds and --jobs must be >= 1, --max-steps >= 2")
-        data = args.data or (DEFAULT_HUGADB if args.dataset == "hugadb" else "")
-        if args.dataset != "synthetic" and not data:
-            raise sources.SourceError(f"--dataset {args.dataset} needs --data DIR")
+        data = dataset_folder(args)
         config = _config(args)
         nets = _nets(args.nets)
         pids = _participants(args, data)

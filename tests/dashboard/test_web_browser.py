@@ -109,6 +109,7 @@ def _truths(demo: Child, since: float) -> list[str]:
     return out
 
 
+@pytest.mark.long
 def test_dashboard_in_chromium_against_a_running_demo(
     chromium: str, demo: tuple[Child, str], tmp_path: Path
 ) -> None:

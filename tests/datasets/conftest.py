@@ -1,4 +1,4 @@
-"""Shared fixtures: the real HuGaDB folder and small synthetic HuGaDB-format folders."""
+"""Shared fixtures: small synthetic HuGaDB-format folders (the real one is ``hugadb_dir``, tests/conftest.py)."""
 
 from __future__ import annotations
 
@@ -9,18 +9,6 @@ import numpy as np
 import pytest
 
 from exo_daemon.datasets.hugadb import RAW_COLUMNS
-
-HUGADB_ROOT = Path(__file__).resolve().parents[3] / "shared" / "data" / "hugadb"
-if not HUGADB_ROOT.is_dir():  # the worktree may sit elsewhere; the shared data lives at /work/shared
-    HUGADB_ROOT = Path("/work/shared/data/hugadb")
-
-
-@pytest.fixture(scope="session")
-def hugadb_root() -> Path:
-    if not (HUGADB_ROOT / "corrupted_gyro_files.txt").is_file():
-        pytest.skip(f"HuGaDB data not found at {HUGADB_ROOT}")
-    return HUGADB_ROOT
-
 
 WriteFile = Callable[[Path, "np.ndarray | Sequence[str]"], None]
 MakeRows = Callable[[int], np.ndarray]

@@ -98,12 +98,12 @@ HUGADB_FILES = {"01": ("01", "02"), "03": ("14", "15")}  # short files; 03 is on
 
 
 @pytest.fixture(scope="module")
-def hugadb_slice(hugadb_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def hugadb_slice(hugadb_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("hugadb")
     for pid, sessions in HUGADB_FILES.items():
         for s in sessions:
-            shutil.copy(hugadb_root / f"HuGaDB_v1_various_{pid}_{s}.txt", root)
-    shutil.copy(hugadb_root / h.DEFECT_LIST_NAME, root)
+            shutil.copy(hugadb_dir / f"HuGaDB_v1_various_{pid}_{s}.txt", root)
+    shutil.copy(hugadb_dir / h.DEFECT_LIST_NAME, root)
     return root
 
 

@@ -19,11 +19,11 @@ FILES = ("HuGaDB_v1_various_03_14.txt", "HuGaDB_v1_various_03_15.txt")
 
 
 @pytest.fixture(scope="module")
-def small_root(hugadb_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def small_root(hugadb_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Two short real files of participant 03 (on the corrupted-gyro list) and the list itself."""
     root = tmp_path_factory.mktemp("hugadb")
     for name in (*FILES, h.DEFECT_LIST_NAME):
-        shutil.copy(hugadb_root / name, root / name)
+        shutil.copy(hugadb_dir / name, root / name)
     return root
 
 

@@ -22,18 +22,18 @@ def _raw_act(path: Path) -> np.ndarray:
 # --- real files ------------------------------------------------------------------------------------
 
 
-def test_lists_the_five_participants(hugadb_root: Path) -> None:
-    assert h.list_participants(hugadb_root) == ["01", "02", "03", "04", "06"]
+def test_lists_the_five_participants(hugadb_dir: Path) -> None:
+    assert h.list_participants(hugadb_dir) == ["01", "02", "03", "04", "06"]
 
 
-def test_files_are_in_recording_order(hugadb_root: Path) -> None:
-    names = [p.name for p in h.participant_files(hugadb_root, "01")]
+def test_files_are_in_recording_order(hugadb_dir: Path) -> None:
+    names = [p.name for p in h.participant_files(hugadb_dir, "01")]
     assert names == [f"HuGaDB_v1_various_01_{i:02d}.txt" for i in range(17)]
 
 
 @pytest.mark.parametrize("montage", ["full", "acc_emg"])
-def test_real_participant_shape_rate_and_labels(hugadb_root: Path, montage: Any) -> None:
-    rec = h.load_participant(hugadb_root, "02", montage)
+def test_real_participant_shape_rate_and_labels(hugadb_dir: Path, montage: Any) -> None:
+    rec = h.load_participant(hugadb_dir, "02", montage)
     assert rec.values.shape == (rec.steps, len(h.montage_signals(montage)))
     assert rec.signal_names == h.montage_signals(montage)
     # ~33 Hz: each file gives ceil(n * 55 / 98) steps (33/58.8 = 55/98), at most one extra per file
@@ -46,9 +46,9 @@ def test_real_participant_shape_rate_and_labels(hugadb_root: Path, montage: Any)
     assert rec.file_starts[0] == 0 and list(rec.file_starts) == sorted(rec.file_starts)
 
 
-def test_labels_are_the_nearest_raw_label(hugadb_root: Path) -> None:
-    rec = h.load_participant(hugadb_root, "02", "acc_emg")
-    files = h.participant_files(hugadb_root, "02")
+def test_labels_are_the_nearest_raw_label(hugadb_dir: Path) -> None:
+    rec = h.load_participant(hugadb_dir, "02", "acc_emg")
+    files = h.participant_files(hugadb_dir, "02")
     ends = [*rec.file_starts[1:], rec.steps]
     for path, start, end in zip(files, rec.file_starts, ends, strict=True):
         act = _raw_act(path)
@@ -58,9 +58,9 @@ def test_labels_are_the_nearest_raw_label(hugadb_root: Path) -> None:
         assert rec.labels[start:end].tolist() == expected
 
 
-def test_label_counts_roughly_follow_the_raw_labels(hugadb_root: Path) -> None:
-    rec = h.load_participant(hugadb_root, "06", "acc_emg")
-    raw = np.concatenate([_raw_act(p) for p in h.participant_files(hugadb_root, "06")])
+def test_label_counts_roughly_follow_the_raw_labels(hugadb_dir: Path) -> None:
+    rec = h.load_participant(hugadb_dir, "06", "acc_emg")
+    raw = np.concatenate([_raw_act(p) for p in h.participant_files(hugadb_dir, "06")])
     for code, terrain in (
         (1, "walking"),
         (2, "running"),
@@ -72,9 +72,9 @@ def test_label_counts_roughly_follow_the_raw_labels(hugadb_root: Path) -> None:
     assert rec.label_counts["standing"] == pytest.approx(lift_and_stand, rel=0.01)
 
 
-def test_corrupted_gyros_are_masked_in_full(hugadb_root: Path) -> None:
+def test_corrupted_gyros_are_masked_in_full(hugadb_dir: Path) -> None:
     for pid, expected in (("03", RIGHT_GYROS), ("04", ALL_GYROS)):
-        rec = h.load_participant(hugadb_root, pid, "full")
+        rec = h.load_participant(hugadb_dir, pid, "full")
         assert rec.masked == expected
         cols = [rec.signal_names.index(n) for n in expected]
         rest = [i for i in range(len(rec.signal_names)) if i not in cols]
@@ -83,13 +83,13 @@ def test_corrupted_gyros_are_masked_in_full(hugadb_root: Path) -> None:
 
 
 @pytest.mark.parametrize("pid", ["03", "04"])
-def test_acc_emg_has_nothing_masked(hugadb_root: Path, pid: str) -> None:
-    rec = h.load_participant(hugadb_root, pid, "acc_emg")
+def test_acc_emg_has_nothing_masked(hugadb_dir: Path, pid: str) -> None:
+    rec = h.load_participant(hugadb_dir, pid, "acc_emg")
     assert rec.masked == () and np.isfinite(rec.values).all()
 
 
-def test_values_stay_in_the_sensor_ranges(hugadb_root: Path) -> None:
-    rec = h.load_participant(hugadb_root, "01", "full")
+def test_values_stay_in_the_sensor_ranges(hugadb_dir: Path) -> None:
+    rec = h.load_participant(hugadb_dir, "01", "full")
     lo = np.array([h.signal_spec(n)[2] for n in rec.signal_names])
     hi = np.array([h.signal_spec(n)[3] for n in rec.signal_names])
     assert (rec.values >= lo).all() and (rec.values <= hi).all()
@@ -97,8 +97,8 @@ def test_values_stay_in_the_sensor_ranges(hugadb_root: Path) -> None:
     assert 0.3 < np.median(np.abs(acc_z)) < 1.5  # gravity, in g
 
 
-def test_defect_list_flag_order(hugadb_root: Path, tmp_path: Path) -> None:
-    real = h.read_defect_list(hugadb_root / h.DEFECT_LIST_NAME)
+def test_defect_list_flag_order(hugadb_dir: Path, tmp_path: Path) -> None:
+    real = h.read_defect_list(hugadb_dir / h.DEFECT_LIST_NAME)
     assert real["HuGaDB_v1_various_03_00.txt"] == frozenset({"rf", "rs", "rt"})  # CoCoCo: RF LF RS LS RT LT
     assert real["HuGaDB_v1_various_04_00.txt"] == frozenset(h.SENSORS)
     assert not any(k.startswith(("HuGaDB_v1_various_01", "HuGaDB_v1_various_02")) for k in real)

@@ -8,11 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from exo_daemon.config import config_from_dict, to_mapping
-
-pytest.importorskip("exo_daemon.policy.int8", reason="the int8 policy is not in the tree yet")
-
 from exo_daemon.cli import main
+from exo_daemon.config import config_from_dict, to_mapping
 from exo_daemon.evaluation import runner, sources
 from exo_daemon.evaluation.report import to_json
 
@@ -116,11 +113,7 @@ def test_worker_processes_give_the_in_process_results(tmp_path: Path) -> None:
         )  # bit-identical: same config, seed and data in another process
 
 
-HUGADB = Path(__file__).resolve().parents[3] / "shared" / "data" / "hugadb"
-
-
-@pytest.mark.skipif(not HUGADB.is_dir(), reason="HuGaDB data not present")
-def test_eval_cli_on_a_hugadb_participant(tmp_path: Path) -> None:
+def test_eval_cli_on_a_hugadb_participant(hugadb_dir: Path, tmp_path: Path) -> None:
     import yaml
 
     from exo_daemon.config import packaged_config
@@ -130,7 +123,7 @@ def test_eval_cli_on_a_hugadb_participant(tmp_path: Path) -> None:
     cfg = tmp_path / "hugadb_small.yaml"
     cfg.write_text(yaml.safe_dump(mapping), encoding="utf-8")
     out = tmp_path / "out"
-    argv = ["eval", "--dataset", "hugadb", "--data", str(HUGADB), "--montage", "acc_emg"]
+    argv = ["eval", "--dataset", "hugadb", "--data", str(hugadb_dir), "--montage", "acc_emg"]
     argv += ["--participants", "02", "--config", str(cfg), "--out", str(out), "--max-steps", "150"]
     assert main([*argv, "--jobs", "1", "--nets", "control,multiscale_gvf"]) == 0
     data = json.loads((out / "report.json").read_text())

@@ -92,8 +92,6 @@ def test_no_decision_is_wrong_in_per_class_recall() -> None:
         metrics.per_class_accuracy([0, 0], [0, 3], 3)
 
 
-pytest.importorskip("exo_daemon.policy.int8", reason="the int8 policy is not in the tree yet")
-
 SMALL = {"skc": {"prototypes": 300, "active": [30, 10, 3]}, "learner": {"requantize_every": 50}}
 STEPS = 120
 

@@ -12,8 +12,6 @@ from exo_daemon.config import packaged_config
 from exo_daemon.evaluation import sources
 from exo_daemon.evaluation.cli import add_eval_parser, run_eval
 
-HUGADB = Path(__file__).resolve().parents[3] / "shared" / "data" / "hugadb"
-
 
 def test_synthetic_ticks_are_labeled_healthy_sample_sets() -> None:
     config = packaged_config()
@@ -53,15 +51,14 @@ def test_log_files_take_the_two_digit_id(tmp_path: Path) -> None:
         sources.log_files(tmp_path)
 
 
-@pytest.mark.skipif(not HUGADB.is_dir(), reason="HuGaDB sample data not present")
-def test_hugadb_folder_reads_directly() -> None:
+def test_hugadb_folder_reads_directly(hugadb_dir: Path) -> None:
     config = packaged_config("hugadb_acc_emg")
-    assert "01" in sources.list_participants("hugadb", HUGADB)
-    ticks = sources.hugadb_ticks(HUGADB, "01", config, "acc_emg", max_steps=200)
+    assert "01" in sources.list_participants("hugadb", hugadb_dir)
+    ticks = sources.hugadb_ticks(hugadb_dir, "01", config, "acc_emg", max_steps=200)
     assert ticks.values.shape == (200, len(config.montage.signals))
     assert ((ticks.labels >= 0) & (ticks.labels < len(config.terrains))).all()
     with pytest.raises(sources.SourceError):
-        sources.hugadb_ticks(HUGADB, "77", config, "acc_emg")
+        sources.hugadb_ticks(hugadb_dir, "77", config, "acc_emg")
 
 
 def _args(*argv: str) -> argparse.Namespace:
@@ -87,8 +84,7 @@ def test_cli_rejects_bad_arguments(
     assert not (tmp_path / "report.json").exists()
 
 
-@pytest.mark.skipif(not HUGADB.is_dir(), reason="HuGaDB sample data not present")
-def test_can_log_replays_through_ingest_in_lockstep(tmp_path: Path) -> None:
+def test_can_log_replays_through_ingest_in_lockstep(hugadb_dir: Path, tmp_path: Path) -> None:
     import dataclasses
 
     from exo_daemon.datasets import hugadb
@@ -96,7 +92,7 @@ def test_can_log_replays_through_ingest_in_lockstep(tmp_path: Path) -> None:
     from firmware_sim.convert import hugadb_codec, recording_frames, write_log
 
     config = packaged_config("hugadb_acc_emg")
-    rec = hugadb.load_participant(HUGADB, "01", "acc_emg")
+    rec = hugadb.load_participant(hugadb_dir, "01", "acc_emg")
     rec = dataclasses.replace(rec, values=rec.values[:150], labels=rec.labels[:150])
     path = tmp_path / "hugadb_01_acc_emg.blf"
     write_log(recording_frames(rec, hugadb_codec(config)), path)

@@ -33,7 +33,7 @@ import pytest
 from exo_daemon.daemon.checkpoint import CheckpointStore, LoadResult
 
 DRIVER = Path(__file__).with_name("restart_driver.py")
-N_KILLS = int(os.environ.get("EXO_RESTART_KILLS", "50"))
+N_KILLS = int(os.environ.get("EXO_RESTART_KILLS", "10" if os.environ.get("EXO_QUICK") == "1" else "50"))
 RATE_HZ, INTERVAL_S, SLOW_WRITE_S = 33.0, 1.0, 0.15  # restart_driver's config and write hook
 LOST_BOUND = math.ceil(RATE_HZ * (INTERVAL_S + SLOW_WRITE_S + 0.5))
 TIMEOUT_S = 60.0

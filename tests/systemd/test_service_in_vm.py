@@ -24,7 +24,7 @@ from exo_daemon.devtools.systemd_vm import run_driver_in_vm
 from exo_daemon.devtools.vm import VmError
 
 # In the default run; `-m systemd_vm` selects it alone, `-m "not systemd_vm"` leaves it out.
-pytestmark = pytest.mark.systemd_vm
+pytestmark = [pytest.mark.systemd_vm, pytest.mark.long]
 
 REPO = Path(__file__).resolve().parents[2]
 

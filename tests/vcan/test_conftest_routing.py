@@ -90,10 +90,10 @@ def test_in_ci_any_skip_fails_and_outside_ci_it_is_a_skip(tmp_path: Path) -> Non
     assert ci.stdout.count("skipped in CI") >= 3 and "no_such_module_anywhere" in ci.stdout
 
 
-def run_scratch_again(tmp_path: Path, **env: str) -> subprocess.CompletedProcess[str]:
+def run_scratch_again(tmp_path: Path, *args: str, **env: str) -> subprocess.CompletedProcess[str]:
     clean = {k: v for k, v in os.environ.items() if k not in (IN_VM_ENV, "CI")}
     return subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-rA", "-p", "no:cacheprovider"],
+        [sys.executable, "-m", "pytest", "-q", "-rA", "-p", "no:cacheprovider", *args],
         cwd=tmp_path,
         env={**clean, **env},
         capture_output=True,
@@ -119,3 +119,32 @@ def test_in_vm_torch_is_refused(tmp_path: Path) -> None:
     out = run_scratch(tmp_path, "-k", "torch", **{IN_VM_ENV: "1"})
     assert out.returncode == 1
     assert "torch must not be imported by vcan tests" in out.stdout
+
+
+SCRATCH_COLLECTION = {
+    "test_skips_at_import.py": 'import pytest\npytest.skip("no such tool", allow_module_level=True)\n',
+    "test_importorskips.py": 'import pytest\npytest.importorskip("no_such_module_anywhere")\n',
+    "test_empty.py": "HELPER = 1\n",
+    "test_fixture_skips.py": (
+        "import pytest\n\n@pytest.fixture\ndef tool():\n    pytest.skip('no tool')\n\n"
+        "def test_uses_tool(tool):\n    pass\n"
+    ),
+    "test_fine.py": "def test_plain():\n    pass\n",
+}
+
+
+def test_in_ci_a_module_skipped_or_empty_at_collection_fails_the_run(tmp_path: Path) -> None:
+    run_scratch(tmp_path)  # lays out the conftest
+    (tmp_path / "test_scratch.py").unlink()
+    for name, text in SCRATCH_COLLECTION.items():
+        (tmp_path / name).write_text(text)
+    local = run_scratch_again(tmp_path)
+    assert local.returncode == 0 and "1 passed, 3 skipped" in local.stdout, local.stdout
+    ci = run_scratch_again(tmp_path, CI="true")
+    assert ci.returncode != 0 and "3 errors during collection" in ci.stdout, ci.stdout
+    for name in ("test_skips_at_import.py", "test_importorskips.py"):
+        assert f"{name}: skipped in CI" in ci.stdout and "at collection" in ci.stdout, ci.stdout
+    assert "test_empty.py: collected no test" in ci.stdout, ci.stdout
+    fixture = run_scratch_again(tmp_path, "test_fixture_skips.py", "test_fine.py", CI="true")
+    assert fixture.returncode == 1 and "1 passed, 1 error" in fixture.stdout, fixture.stdout
+    assert "skipped in CI" in fixture.stdout and "no tool" in fixture.stdout

@@ -25,6 +25,7 @@ def _write_live(text: str) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.long
 def test_vcan_tests_pass_inside_vm(
     request: pytest.FixtureRequest,
     capsys: pytest.CaptureFixture[str],
