@@ -131,3 +131,42 @@ def test_eval_cli_on_a_hugadb_participant(hugadb_dir: Path, tmp_path: Path) -> N
     assert data["terrains"][:4] == ["walking", "stairs_up", "stairs_down", "standing"]
     assert data["meta"]["montage"] == "hugadb_acc_emg"
     assert len(data["gvf_nrmse"]["per_signal"]) == 20
+
+
+@pytest.mark.parametrize("command", ["eval", "train"])
+def test_hugadb_without_data_or_exo_hugadb_is_one_line_naming_both(
+    command: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.delenv("EXO_HUGADB", raising=False)
+    assert main([command, "--dataset", "hugadb", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "EXO_HUGADB" in err and "scripts/fetch-hugadb.sh" in err, err
+    assert not (tmp_path / "out").exists()
+
+
+# The shipped demo model (trained on simulated participants 11-20) deciding participants it never saw,
+# frozen: no learning and no seed, so this run's figures are fixed by the code and the model. Here they
+# are 82.0 % held out (01 90.7 %, 02 73.3 %) and a gate 80.6 %; docs/results/README.md reports the
+# deployed net held out at 80.8 ± 2.9 % and its gate at 81.0 % (lopo, participants 01-04, whole sessions).
+# ±5 points: wider than that table's spread across participants, as two participants and one circuit are
+# fewer (01 and 02 differ by 17 points); a change that moves the mean further changes what ships.
+FROZEN_STEPS = 5000  # one circuit of the paper scenario: every terrain, 29 % of it the commonest
+DOCUMENTED_HELD_OUT, DOCUMENTED_GATE, TOLERANCE = 0.808, 0.810, 0.05
+MARGIN_OVER_MAJORITY = 0.30  # the documented margin is 52 points (80.8 % against 29.0 %)
+
+
+def test_the_shipped_model_decides_unseen_participants_near_its_documented_accuracy(tmp_path: Path) -> None:
+    from exo_daemon.config import default_config
+
+    out = tmp_path / "frozen"
+    argv = ["eval", "--dataset", "synthetic", "--protocol", "frozen", "--init", "packaged:paper_synthetic"]
+    argv += ["--participants", "01", "02", "--max-steps", str(FROZEN_STEPS), "--jobs", "1", "--out", str(out)]
+    assert main([*argv, "--nets", "windowed_latent_gvf"]) == 0
+    net = json.loads((out / "report.json").read_text())["nets"]["windowed_latent_gvf"]
+    held_out = net["heldout"]["accuracy"]
+    assert held_out["mean"] == pytest.approx(DOCUMENTED_HELD_OUT, abs=TOLERANCE)
+    assert net["gate"]["accuracy"] == pytest.approx(DOCUMENTED_GATE, abs=TOLERANCE)
+    for pid, acc in held_out["per_participant"].items():  # a constant answer scores its terrain's share
+        labels = sources.synthetic_ticks(pid, default_config(), max_steps=FROZEN_STEPS).labels
+        majority = np.bincount(labels).max() / labels.size
+        assert acc >= majority + MARGIN_OVER_MAJORITY, (pid, acc, majority)
