@@ -6,35 +6,66 @@ import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from exo_daemon import cli
 from exo_daemon.bench import run_realtime
 from exo_daemon.config import default_config
-from exo_daemon.daemon.demo import SimRig
+from exo_daemon.daemon.demo import SimRig, demo_scenario
 
 DEMO_KEYS = {"ticks", "deadline_misses", "accuracy", "mode_samples_received", "mode_switches", "faults"}
 
 
-def test_demo_runs_the_loop_and_a_subscriber_receives_every_mode(
+# The README's run (60 s live, the default 180 s warm-up, participant 0) and its figures while the user's
+# selections are withheld (the last 20 s): the published mode (the gate) right 89.3 %, the int8 net's
+# raw votes 92.0 %, on an idle host, reproducibly (two runs gave the same). ±4 points around them (26 of
+# the ~660 withheld ticks): a few late ticks move a few decisions. A host so busy that the loop misses
+# deadlines for a while raises the DEADLINE_MISSES fault, and the gate holds the safe mode meanwhile: on
+# this 2-core host shared with other runs, three runs gave the gate 77.1, 88.0 % and the votes 90.7,
+# 90.8 % (participants 1 and 2: gate 61.9, 92.1 %, votes 90.8, 92.6 %). So the gate is held to its
+# figure only when no such fault came; always, it beats the withheld window's majority share (a constant
+# answer's best, 56.5 % here) by 10 points, and the votes beat it by 25.
+DEMO_SECONDS = 60.0
+DOCUMENTED_GATE, DOCUMENTED_VOTES, TOLERANCE = 0.893, 0.920, 0.04
+GATE_MARGIN, VOTES_MARGIN = 0.10, 0.25
+
+
+def _withheld_majority_share(seconds: float) -> float:
+    """The commonest terrain's share of the demo's last third: the simulated walk, as the rig runs it."""
+    from firmware_sim.gait import simulate
+    from firmware_sim.participant import participant
+
+    config = default_config()
+    rate, terrains = config.loop.rate_hz, config.terrains
+    walk = simulate(demo_scenario(seconds, terrains), participant(0), terrains, rate)
+    labels = np.array([tick.terrain for _, tick in zip(range(round(seconds * rate)), walk, strict=False)])
+    withheld = labels[round(seconds * 2 / 3 * rate) :]
+    return float(np.bincount(withheld).max() / withheld.size)
+
+
+def test_demo_runs_the_loop_a_subscriber_receives_every_mode_and_it_reaches_its_figures(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "demo.json"
-    assert cli.main(["demo", "--seconds", "9", "--warmup-seconds", "30", "--json", str(out)]) == 0
+    assert cli.main(["demo", "--seconds", str(DEMO_SECONDS), "--json", str(out)]) == 0
     s = json.loads(out.read_text(encoding="utf-8"))
     assert set(s) >= DEMO_KEYS
     assert s["restore"] == "initial_model" and s["init"] == "packaged:paper_synthetic"
-    w = s["warmup"]  # 30 simulated seconds learned in lockstep before the live run, on top of the model
+    w = s["warmup"]  # 180 simulated seconds learned in lockstep before the live run, on top of the model
     assert w["learner_updates_before"] > 1000  # the shipped model's optimizer steps
-    assert w["ticks"] == 990 and 990 - 32 <= w["learner_updates"] <= 990
-    assert 0.0 <= w["prequential_accuracy"] <= 1.0
+    assert w["ticks"] == 5940 and 5940 - 32 <= w["learner_updates"] <= 5940
     assert s["learner_updates"] > w["learner_updates_before"] + w["learner_updates"] + 100  # and live
-    assert 0.0 <= s["policy_accuracy_withheld"] <= 1.0
-    assert 250 <= s["ticks"] <= 320  # 9 s at 33 Hz
+    assert 1700 <= s["ticks"] <= 2000  # 60 s at 33 Hz; a busy host skips a few periods
     # a sample published every tick; the subscriber may connect a tick late, never lose one after
     assert s["ticks"] - 3 <= s["mode_samples_received"] <= s["ticks"]
-    assert 0.0 <= s["accuracy"] <= 1.0
     assert s["model_version"] > 0  # the int8 net was rebuilt and swapped while it learned
+    majority = _withheld_majority_share(DEMO_SECONDS)
+    assert s["policy_accuracy_withheld"] >= majority + VOTES_MARGIN, (s["policy_accuracy_withheld"], majority)
+    assert s["policy_accuracy_withheld"] == pytest.approx(DOCUMENTED_VOTES, abs=TOLERANCE)
+    assert s["accuracy"] >= majority + GATE_MARGIN, (s["accuracy"], majority, s["faults"])
+    if "DEADLINE_MISSES" not in s["faults"]:
+        assert s["accuracy"] == pytest.approx(DOCUMENTED_GATE, abs=TOLERANCE), s["timing"]
     printed = capsys.readouterr().out
     assert "warm-up:" in printed and "truth" in printed and "summary:" in printed
 
