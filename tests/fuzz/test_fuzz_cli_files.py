@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from fuzz_common import examples
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -29,7 +30,7 @@ SMALL = {
     "learner": {"buffer_capacity": 16, "batch_recent": 2, "batch_replay": 2, "calibration_samples": 8},
 }
 CLI_FUZZ = settings(
-    max_examples=60,
+    max_examples=examples(60, 20),  # each example runs a whole command (~0.1 s)
     deadline=None,
     derandomize=True,
     database=None,
