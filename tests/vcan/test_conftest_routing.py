@@ -148,3 +148,12 @@ def test_in_ci_a_module_skipped_or_empty_at_collection_fails_the_run(tmp_path: P
     fixture = run_scratch_again(tmp_path, "test_fixture_skips.py", "test_fine.py", CI="true")
     assert fixture.returncode == 1 and "1 passed, 1 error" in fixture.stdout, fixture.stdout
     assert "skipped in CI" in fixture.stdout and "no tool" in fixture.stdout
+
+
+def test_a_test_that_needs_hugadb_where_there_is_none_fails_naming_the_fetch_script(tmp_path: Path) -> None:
+    run_scratch(tmp_path)  # lays out the conftest
+    (tmp_path / "test_scratch.py").write_text("def test_reads(hugadb_dir):\n    assert hugadb_dir.is_dir()\n")
+    out = run_scratch_again(tmp_path, EXO_HUGADB=str(tmp_path / "nowhere"))
+    assert out.returncode == 1 and "1 error" in out.stdout, out.stdout  # at setup, in the fixture
+    assert f"HuGaDB not found at {tmp_path / 'nowhere'}: run scripts/fetch-hugadb.sh DIR" in out.stdout
+    assert "EXO_HUGADB=DIR" in out.stdout and "FileNotFoundError" not in out.stdout
