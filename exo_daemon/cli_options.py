@@ -8,6 +8,7 @@ participant list, so the two commands cannot drift apart.
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 from pathlib import Path
 
@@ -16,14 +17,14 @@ from exo_daemon.datasets.errors import SourceError
 from exo_daemon.datasets.hugadb import MONTAGES
 from exo_daemon.evaluation import sources
 
-DEFAULT_HUGADB = "../shared/data/hugadb"
+HUGADB_ENV = "EXO_HUGADB"  # the HuGaDB folder when --data is not given (scripts/fetch-hugadb.sh fetches it)
 MONTAGE_HELP = "HuGaDB montage (--dataset hugadb, or logs recorded from HuGaDB; default full)"
 
 
 def add_recording_options(p: argparse.ArgumentParser) -> None:
     """``--dataset --data --montage --config --participants --scenario --max-steps``."""
     p.add_argument("--dataset", required=True, choices=sources.DATASETS)
-    p.add_argument("--data", metavar="DIR", help=f"dataset folder (hugadb default: {DEFAULT_HUGADB})")
+    p.add_argument("--data", metavar="DIR", help=f"dataset folder (hugadb default: ${HUGADB_ENV})")
     p.add_argument("--montage", choices=MONTAGES, help=MONTAGE_HELP)
     p.add_argument("--config", metavar="PATH", help="a config file instead of the dataset's packaged one")
     p.add_argument("--participants", nargs="+", metavar="ID", help="participant ids (default: all)")
@@ -42,11 +43,15 @@ def add_executor_options(p: argparse.ArgumentParser, jobs_help: str) -> None:
 
 
 def data_folder(args: argparse.Namespace) -> str:
-    """``--data``, HuGaDB's default folder, or "" for ``synthetic``; SourceError if a dataset needs one."""
-    data: str = args.data or (DEFAULT_HUGADB if args.dataset == "hugadb" else "")
+    """``--data``; for hugadb without it, ``$EXO_HUGADB``; "" for ``synthetic``; SourceError if none is given."""
+    data = args.data or (os.environ.get(HUGADB_ENV, "") if args.dataset == "hugadb" else "")
+    if args.dataset == "hugadb" and not data:
+        raise SourceError(
+            f"--dataset hugadb needs --data DIR or {HUGADB_ENV}=DIR (bash scripts/fetch-hugadb.sh DIR fetches it)"
+        )
     if args.dataset != "synthetic" and not data:
         raise SourceError(f"--dataset {args.dataset} needs --data DIR")
-    return data
+    return str(data)
 
 
 def dataset_config(args: argparse.Namespace) -> Config:
