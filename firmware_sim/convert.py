@@ -1,7 +1,7 @@
 """``firmware-sim convert hugadb IN_DIR --out OUT_DIR [--montage full|acc_emg]`` (docs/datasets.md).
 
 ``--format csv-dataset`` writes a csv dataset folder instead (:mod:`firmware_sim.convert_csv`,
-docs/datasets.md).
+docs/datasets.md), with ``--columns`` some of the montage's signals only.
 
 Turns each HuGaDB participant's ``various`` recordings (read, cleaned and resampled to 33 Hz by
 :mod:`exo_daemon.datasets.hugadb`) into one python-can log, framed exactly as the sensor nodes would
@@ -187,10 +187,13 @@ def run_convert(args: argparse.Namespace) -> int:
     from .convert_csv import describe as describe_csv
 
     try:
+        columns = None if args.columns is None else [c.strip() for c in args.columns.split(",") if c.strip()]
         if args.format == FORMAT:  # a csv dataset folder (docs/datasets.md), not a CAN log
-            for d in convert_hugadb_csv(args.in_dir, args.out, args.montage, args.participants):
+            for d in convert_hugadb_csv(args.in_dir, args.out, args.montage, args.participants, columns):
                 print(describe_csv(d), flush=True)
             return 0
+        if columns is not None:
+            raise HugadbError(f"--columns needs --format {FORMAT} (a CAN log carries the DBC's signals)")
         for c in convert_hugadb(args.in_dir, args.out, args.montage, args.format, args.participants):
             print(describe(c), flush=True)
     except (HugadbError, OSError) as err:
@@ -214,6 +217,12 @@ def add_convert_parser(subparsers: Any) -> argparse.ArgumentParser:
         "<participant>_<session>.csv files for exo-daemon eval --dataset csv (docs/datasets.md)",
     )
     p.add_argument("--participants", nargs="+", default=None, help="two-digit ids (default: all found)")
+    p.add_argument(
+        "--columns",
+        metavar="NAMES",
+        help="csv-dataset only: comma-separated montage signals to keep (e.g. one shank IMU: "
+        "acc_rs_x,acc_rs_y,acc_rs_z,gyro_rs_x,gyro_rs_y,gyro_rs_z); default: all",
+    )
     p.set_defaults(func=run_convert)
     return convert
 

@@ -540,7 +540,7 @@ def _run_heldout(
     out.mkdir(parents=True, exist_ok=True)
     (out / "report.json").write_text(to_json(report), encoding="utf-8")
     (out / "report.md").write_text(render_heldout_markdown(report), encoding="utf-8")
-    for net in nets:
+    for net in report["nets"]:  # the nets, then the no-GVF row (lopo, split)
         h = report["nets"][net]["heldout"]
         print(f"{net:>20}: held out {100 * h['accuracy']['mean']:.1f} % (balanced "
               f"{100 * h['balanced_accuracy']['mean']:.1f} %, steady state "

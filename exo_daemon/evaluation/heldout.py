@@ -15,8 +15,9 @@ Each task writes ``participants/<id>_seed<k>.json``. The report holds, per net, 
 ``adapted`` for lopo) accuracy and balanced accuracy as mean, sd and per participant (seeds averaged
 first), ``gate`` figures, the baselines on the same ticks, and paired statistics across participants:
 Friedman across the nets, then Wilcoxon signed-rank with Holm correction and paired bootstrap 95 %
-intervals on the pre-declared pairs (the deployed net against every other net and both LDA rows), plus
-the paper's Kruskal-Wallis across its three nets, labelled "as the paper". Each net's raw votes and gate
+intervals on the pre-declared pairs (the deployed net against its no-GVF row, every other net and both
+LDA rows), plus the paper's Kruskal-Wallis across its three nets, labelled "as the paper". The no-GVF
+row (:data:`.protocols.NO_GVF`, lopo and split) is reported as a net. Each net's raw votes and gate
 also carry the change figures (:mod:`.transitions`, a table of their own), and the report its
 ``development`` participants, every summary's ``mean_never_used`` and a ``headline`` with both means.
 ``adapted`` (every tick labelled, not held out) is rendered in its own table.
@@ -215,6 +216,9 @@ def build_heldout_report(
     the deployed net. ``in_sample``: frozen participants the model was trained on (scored on request);
     they count as used.
     """
+    nets = list(dict.fromkeys([*nets, *(
+        [protocols.NO_GVF] if any(protocols.NO_GVF in r["nets"] for r in results) else []
+    )]))  # fmt: skip
     report: dict[str, Any] = {
         "protocol": protocol, "dataset": dataset, "terrains": list(terrains), "deployed_net": deployed,
         "participants": sorted({str(r["participant"]) for r in results}),
@@ -224,7 +228,7 @@ def build_heldout_report(
     for net in nets:
         entry: dict[str, Any] = {}
         for part in ("heldout", "adapted"):
-            if any(part in r["nets"][net] for r in results):
+            if any(part in r["nets"].get(net, {}) for r in results):
                 entry[part] = {
                     f: _summary(_by_participant(results, "nets", net, part, f)) for f in SCORE_FIELDS
                 }
@@ -233,12 +237,12 @@ def build_heldout_report(
                     for i in range(len(terrains))
                 ]
         for gate in ("gate", "adapted_gate"):
-            if any(gate in r["nets"][net] for r in results):
+            if any(gate in r["nets"].get(net, {}) for r in results):
                 entry[gate] = {
                     f: _summary(_by_participant(results, "nets", net, gate, f))["mean"] for f in GATE_FIELDS
                 }
         for part in ("heldout", "adapted", "gate", "adapted_gate"):
-            if any("transitions" in r["nets"][net].get(part, {}) for r in results):
+            if any("transitions" in r["nets"].get(net, {}).get(part, {}) for r in results):
                 entry[part]["transitions"] = {
                     f: _summary(_by_participant(results, "nets", net, part, "transitions", f))
                     for f in transitions.FIELDS
@@ -290,7 +294,9 @@ def paired_stats(report: dict[str, Any], nets: Sequence[str], deployed: str) -> 
     for base in ("lda", "lda_net_windows"):
         if base in report["baselines"]:
             groups[base] = list(report["baselines"][base]["accuracy"]["per_participant"].values())
-    pairs = [(deployed, other) for other in groups if other != deployed]
+    # the pre-declared pairs: the deployed net against its no-GVF row first, then every other row
+    order = sorted(groups, key=lambda k: k != protocols.NO_GVF)
+    pairs = [(deployed, other) for other in order if other != deployed]
     n = len(next(iter(groups.values()), []))
     paper = {k: v for k, v in groups.items() if k in PAPER_NETS}
     kw = stats.kruskal_wallis(paper) if len(paper) >= 2 else (float("nan"), float("nan"))
@@ -454,6 +460,8 @@ def render_heldout_markdown(report: dict[str, Any]) -> str:
     for net, e in report["nets"].items():
         h, g = e["heldout"], e["gate"]
         name = f"**{net}** (deployed)" if net == deployed else net
+        if net == protocols.NO_GVF:
+            name = f"{net} (`{deployed}`, GVF inputs zeroed)"
         lines.append(
             f"| {name} | {_pct(h['accuracy'])} | {_pct(h['balanced_accuracy'])} | "
             f"{_mean_pct(h.get('steady_state_accuracy'))} | {_mean_pct(h.get('transition_accuracy'))} | "
@@ -467,6 +475,8 @@ def render_heldout_markdown(report: dict[str, Any]) -> str:
         )
     if not report["baselines"]:
         lines += ["", NO_BASELINES.get(proto, "No baselines in this run.")]
+    if protocols.NO_GVF not in report["nets"] and proto in protocols.NO_GVF_ABSENT:
+        lines += ["", protocols.NO_GVF_ABSENT[proto]]
     lines += transitions_table(report)
     lines += adapted_table(report)
     st = report["stats"]

@@ -20,12 +20,19 @@ on the deployed net's own windows (``lda_net_windows``, a stronger linear refere
 votes are scored raw and after the daemon's confidence gate (:func:`.gating.gate_modes`), each with
 its figures at the terrain changes, in seconds and in foot contacts (:mod:`.transitions`).
 
+The no-GVF row (:data:`NO_GVF`, docs/method.md §12): under ``lopo`` and ``split``, the deployed net
+(its whole ensemble) trained and decided again with its GVF prediction inputs zeroed, under the same
+training (seeds, epochs, windows, virtual wearers, replay): what the predictions add. ``frozen`` has
+only the model, whose nets were trained with their predictions, so it has no such row
+(:data:`NO_GVF_ABSENT`).
+
 Under ``prequential`` (the paper's protocol, :mod:`.runner`) the label-only rows are causal too: the
 majority of the labels given so far and the label 1 s earlier (:func:`prequential_baselines`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -38,7 +45,7 @@ from exo_daemon.config.schema import TrainingConfig
 from exo_daemon.decision.decider import safe_mode_index
 from exo_daemon.features.window import window_features
 from exo_daemon.model import Model, apply_model, start_arrays
-from exo_daemon.pipeline import Pipeline
+from exo_daemon.pipeline import Pipeline, Sensed
 from exo_daemon.training import SensedRecording, train
 
 from . import metrics
@@ -48,6 +55,11 @@ from .transitions import STEADY_STATE_S, recording_contacts, stepless_indices, t
 
 LDA_WINDOW = 10  # ticks: ~300 ms at 33 Hz, the standard analysis window
 IntArray = NDArray[np.int64]
+NO_GVF = "no_gvf"  # the row of the deployed net without its GVF inputs
+NO_GVF_ABSENT = {
+    "frozen": "No no-GVF row: `frozen` has only the model, whose nets were trained with their GVF "
+    "inputs; `lopo` and `split` train the deployed net again without them."
+}
 
 
 def split_mask(labels: IntArray, fraction: float = 2 / 3) -> NDArray[np.bool_]:
@@ -240,6 +252,40 @@ def net_entry(
     return entry
 
 
+def without_gvfs(rec: SensedRecording) -> SensedRecording:
+    """``rec`` with its GVF predictions zeroed: what the no-GVF row trains on and decides from."""
+    return dataclasses.replace(rec, predictions=np.zeros_like(rec.predictions))
+
+
+def no_gvf_lopo(
+    config: Config, test: SensedRecording, train_recs: Sequence[SensedRecording], seed: int,
+    opts: TrainingConfig,
+) -> tuple[NDArray[np.float32], IntArray]:  # fmt: skip
+    """The no-GVF row of a lopo fold: the deployed net's int8 probabilities and float votes on ``test``,
+    trained as in :func:`run_lopo` (same seed and options) with every prediction input zeroed."""
+    pipe = Pipeline(config)  # the deployed net's ensemble alone
+    train(config, [without_gvfs(r) for r in train_recs], pipe, opts, seed)
+    probs, fp32 = frozen_decisions(pipe, without_gvfs(test))
+    return probs[pipe.deployed], fp32[pipe.deployed]
+
+
+def no_gvf_prequential(config: Config, ticks: TickSource, learn: NDArray[np.bool_]) -> NDArray[np.float32]:
+    """The no-GVF row of :func:`run_split`: the deployed net streamed test-then-train as in
+    :func:`prequential_probs` (labels only where ``learn``), its prediction inputs zeroed on every tick
+    (the GVFs do not learn: nothing reads them)."""
+    pipe = Pipeline(config)
+    net = pipe.deployed
+    out = np.zeros((ticks.steps, len(config.terrains)), dtype=np.float32)
+    pipe.start_recording()
+    for t, (sample_set, label) in enumerate(ticks):
+        s = pipe.sense(sample_set)
+        bare = Sensed(s.state, np.zeros_like(s.predictions), s.windowed)
+        out[t] = pipe.probs(bare)[net]
+        if label is not None and learn[t]:
+            pipe.observe(net, bare.inputs, label)
+    return out
+
+
 def run_lopo(
     config: Config,
     test: SensedRecording,
@@ -249,10 +295,12 @@ def run_lopo(
     opts: TrainingConfig,
     adapted: TickSource | None = None,
     baselines: bool = True,
+    no_gvf: bool = True,
 ) -> dict[str, Any]:
     """One lopo fold: train on ``train_recs``, decide ``test`` held out; ``adapted``: the test recording's
     ticks, run test-then-train by the deployed net from the trained model. ``baselines``: also the
-    majority and LDA rows (they do not depend on ``seed``). ``timing_s`` holds each part's seconds."""
+    majority and LDA rows (they do not depend on ``seed``); ``no_gvf``: also the :data:`NO_GVF` row
+    (:func:`no_gvf_lopo`). ``timing_s`` holds each part's seconds."""
     clock = time.perf_counter
     timing: dict[str, float] = {}
     t0 = clock()
@@ -272,6 +320,11 @@ def run_lopo(
     }
     out["nets"] = {n: net_entry(probs[n], y, config, fp32=fp32[n], contacts=contacts) for n in nets}
     timing["decide"] = clock() - t0
+    t0 = clock()
+    if no_gvf:
+        p, f = no_gvf_lopo(config, test, train_recs, seed, opts)
+        out["nets"][NO_GVF] = net_entry(p, y, config, fp32=f, contacts=contacts)
+        timing["no_gvf"] = clock() - t0
     t0 = clock()
     if adapted is not None:  # the deployed net only: a test-then-train pass per net would triple the time
         again = Pipeline(config, nets=(pipe.deployed,))
@@ -299,8 +352,11 @@ def run_lopo(
     return out
 
 
-def run_split(config: Config, ticks: TickSource, nets: Sequence[str], seed: int) -> dict[str, Any]:
-    """One participant under ``split``: untrained nets learn on the learn ticks, scored on the rest."""
+def run_split(
+    config: Config, ticks: TickSource, nets: Sequence[str], seed: int, no_gvf: bool = True
+) -> dict[str, Any]:
+    """One participant under ``split``: untrained nets learn on the learn ticks, scored on the rest;
+    ``no_gvf``: also the :data:`NO_GVF` row (:func:`no_gvf_prequential`)."""
     pipe = Pipeline(config, nets=tuple(nets))
     labels = stream_labels(ticks)
     learn = split_mask(labels)
@@ -317,6 +373,9 @@ def run_split(config: Config, ticks: TickSource, nets: Sequence[str], seed: int)
         "n_contacts": None if contacts is None else int(contacts.sum()),
     }
     out["nets"] = {n: net_entry(probs[n], labels, config, test_mask, contacts=contacts) for n in nets}
+    if no_gvf:
+        bare = no_gvf_prequential(config, ticks, learn)
+        out["nets"][NO_GVF] = net_entry(bare, labels, config, test_mask, contacts=contacts)
     train_lab = np.where(learn, labels, -1)
     out["baselines"] = {
         "majority": scores(majority_votes([train_lab], labels.size), labels, k, test_mask, rate),

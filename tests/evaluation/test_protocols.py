@@ -101,7 +101,7 @@ def test_eval_cli_lopo_and_train_then_frozen(tmp_path: Path) -> None:
     assert "| steady-state % | transitions % |" in (out / "report.md").read_text()
     assert {"majority", "lda"} <= set(report["baselines"])
     assert "friedman_p" in report["stats"]
-    assert {p["b"] for p in report["stats"]["pairs"]} == {"latent_gvf", "lda", "lda_net_windows"}
+    assert {p["b"] for p in report["stats"]["pairs"]} == {"no_gvf", "latent_gvf", "lda", "lda_net_windows"}
     assert len(list((out / "participants").glob("*.json"))) == 6  # 3 participants × 2 seeds
     (out / "participants" / "13_seed1.json").unlink()  # a rebuild re-renders from the files left
     assert main(["eval", "--dataset", "synthetic", "--protocol", "lopo", "--rebuild", "--out", str(out)]) == 0
