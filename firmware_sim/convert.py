@@ -221,7 +221,7 @@ def add_convert_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--columns",
         metavar="NAMES",
         help="csv-dataset only: comma-separated montage signals to keep (e.g. one shank IMU: "
-        "acc_rs_x,acc_rs_y,acc_rs_z,gyro_rs_x,gyro_rs_y,gyro_rs_z); default: all",
+        "acc_ls_x,acc_ls_y,acc_ls_z,gyro_ls_x,gyro_ls_y,gyro_ls_z); default: all",
     )
     p.set_defaults(func=run_convert)
     return convert

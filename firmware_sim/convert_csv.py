@@ -7,7 +7,7 @@ dataset's own 58.8 Hz, in physical units. The rows are those :mod:`exo_daemon.da
 ``exo-daemon eval --dataset csv`` resamples exactly what ``--dataset hugadb`` does.
 
 ``--columns`` keeps some of the montage's signals only (in the montage's order), for a montage no
-packaged config has: e.g. one shank IMU, ``acc_rs_x,acc_rs_y,acc_rs_z,gyro_rs_x,gyro_rs_y,gyro_rs_z``.
+packaged config has: e.g. one shank IMU, ``acc_ls_x,acc_ls_y,acc_ls_z,gyro_ls_x,gyro_ls_y,gyro_ls_z``.
 ``montage.yaml`` is then the overlay with only those signals, its montage named
 ``hugadb_<montage>_columns``.
 """
