@@ -322,8 +322,11 @@ NO_BASELINES = {
 }
 
 
-def _p(p: float) -> str:
-    return f"p = {p:.3g}" if np.isfinite(p) else "not computed (it needs two nets and two participants)"
+def _p(p: float | None) -> str:
+    """A p-value; NaN (``null`` once written as JSON) when the test had too few nets or participants."""
+    return (
+        f"p = {p:.3g}" if p is not None and np.isfinite(p) else "not computed (too few nets or participants)"
+    )
 
 
 def _pct(s: dict[str, Any] | None) -> str:
