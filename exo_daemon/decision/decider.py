@@ -12,7 +12,9 @@ Precedence, highest first:
    model faults are active a fresh manual selection still applies (source ``"manual"``, the faults
    still reported) — that is how today's exos are driven while the model learns.
 2. **Manual.** A fresh selection sets the mode at once and holds it (source ``"manual"``).
-3. **Policy**, through the confidence gate (source ``"policy"``).
+3. **Policy**, through the confidence gate (source ``"policy"``), which switches at a foot contact:
+   the causal detector (:class:`~exo_daemon.features.contacts.ContactDetector`) runs on every tick's
+   sample set (montages without a contact signal keep the gate's plain timing).
 
 The daemon is taken to start in the safe mode: the first decision reports ``switched`` only if it is not
 the safe mode.
@@ -25,6 +27,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
 from exo_daemon.config import Config
+from exo_daemon.features.contacts import ContactDetector
 from exo_daemon.sample_set import SampleSet
 
 if TYPE_CHECKING:  # the pipeline pulls in torch; only its type is needed here
@@ -51,6 +54,8 @@ class Decision:
 
     ``confidence`` is the policy's probability of the published mode (NaN without a usable policy
     output); ``faults`` are the active reason codes and ``details`` say why, one per fault.
+    ``at_contact``: a foot made contact on this tick (False without a contact signal); with
+    ``switched``, the switch came at a foot contact.
     """
 
     t: float
@@ -61,6 +66,7 @@ class Decision:
     faults: tuple[str, ...]
     switched: bool
     details: tuple[str, ...] = ()
+    at_contact: bool = False
 
     @property
     def safe(self) -> bool:
@@ -75,6 +81,7 @@ class Decider:
         self.safe_mode = safe_mode_index(config)
         self.monitor = SafetyMonitor(config)
         self.gate = ConfidenceGate(config.decision, len(config.terrains), self.safe_mode)
+        self.contacts = ContactDetector.from_montage(config.montage, config.loop.rate_hz)
         self._mode = self.safe_mode
         self._last_t = -math.inf
         self._last: tuple[float, SampleSet, TickResult | None, LoopFacts] | None = None
@@ -97,6 +104,7 @@ class Decider:
         faults = self.monitor.update(t, sample_set, result, facts)
         self._last = (t, sample_set, result, facts)
         vote = policy_vote(result, len(self.terrains))
+        contact = None if self.contacts is None else any(self.contacts.update(sample_set.values))
         source: Source
         if faults and MODEL_FAULTS.issuperset(faults):
             mode, source = self.gate.update(
@@ -110,7 +118,7 @@ class Decider:
             mode, source = self.safe_mode, "safe"
         else:
             mode, source = self.gate.update(
-                t, vote, sample_set.mode_selection, sample_set.mode_selection_age_s
+                t, vote, sample_set.mode_selection, sample_set.mode_selection_age_s, contact
             )
         switched = mode != self._mode
         self._mode = mode
@@ -124,4 +132,5 @@ class Decider:
             faults=faults,
             switched=switched,
             details=self.monitor.describe() if faults else NO_FAULTS,
+            at_contact=bool(contact),
         )

@@ -7,6 +7,13 @@ switches as soon as the dwell ends, if it is still unbroken). Any other tick —
 the current mode, or confident in a different terrain — restarts the count, so alternating confident
 candidates never switch (no chattering).
 
+Safe timing (docs/method.md §11): with ``at_contact`` and a foot-contact signal (``contact`` not None),
+a switch that is due waits for a foot contact and happens on that tick, the moment the new mode's
+assistance is needed; it is dropped if a confident vote for another terrain or for the current mode
+comes first (an unconfident tick does not drop it), and it happens without a contact once it has waited
+``contact_wait_s`` (the feet at rest: standing, or steps the detector does not see). Without a contact
+signal the switch happens when due, as above.
+
 Manual: a fresh selection (at most ``manual_window_s`` old) sets the mode at once and holds it against the
 policy for ``manual_hold_s`` from the moment it was made. The policy's run keeps counting during a hold,
 so a policy that has disagreed all along may switch as soon as the hold ends.
@@ -39,6 +46,8 @@ class ConfidenceGate:
         self.candidate = NO_CANDIDATE
         self.count = 0
         self.last_switch_t = -math.inf
+        self.pending = NO_CANDIDATE  # a due switch waiting for a foot contact
+        self.pending_since = -math.inf
         self.hold_until = -math.inf
         self._discard_until = -math.inf  # selections made at or before this time are ignored
 
@@ -67,7 +76,10 @@ class ConfidenceGate:
         return True
 
     def _count(self, terrain: int, confidence: float) -> None:
-        if confidence >= self.config.confidence_threshold and terrain != self.mode:
+        confident = confidence >= self.config.confidence_threshold
+        if confident and terrain != self.pending:
+            self.pending = NO_CANDIDATE  # a confident vote against the waiting switch drops it
+        if confident and terrain != self.mode:
             if terrain == self.candidate:
                 self.count += 1
             else:
@@ -75,27 +87,40 @@ class ConfidenceGate:
         else:
             self.candidate, self.count = NO_CANDIDATE, 0
 
+    def _switch(self, t: float, terrain: int) -> None:
+        self.mode = terrain
+        self.last_switch_t = t
+        self.candidate, self.count = NO_CANDIDATE, 0
+        self.pending = NO_CANDIDATE
+
     def update(
         self,
         t: float,
         vote: tuple[int, float] | None,
         selection: int | None = None,
         selection_age_s: float = math.inf,
+        contact: bool | None = None,
     ) -> tuple[int, Literal["manual", "policy"]]:
-        """One tick: the policy's ``vote`` (terrain, confidence; ``None`` = no usable vote) and the
-        user's latest selection. Returns ``(mode, source)``, source ``"manual"`` or ``"policy"``."""
+        """One tick: the policy's ``vote`` (terrain, confidence; ``None`` = no usable vote), the user's
+        latest selection and whether a foot made contact on this tick (``None``: no contact signal).
+        Returns ``(mode, source)``, source ``"manual"`` or ``"policy"``."""
         manual = self._manual(t, selection, selection_age_s)
         if vote is None:
             self.candidate, self.count = NO_CANDIDATE, 0
+            self.pending = NO_CANDIDATE
         else:
             self._count(*vote)
         if manual or t < self.hold_until:
+            self.pending = NO_CANDIDATE
             return self.mode, "manual"
         c = self.config
         if self.count >= c.switch_ticks and t - self.last_switch_t >= c.min_dwell_s:
-            self.mode = self.candidate
-            self.last_switch_t = t
-            self.candidate, self.count = NO_CANDIDATE, 0
+            if contact is None or not c.at_contact:
+                self._switch(t, self.candidate)
+            elif self.pending != self.candidate:
+                self.pending, self.pending_since = self.candidate, t
+        if self.pending != NO_CANDIDATE and (contact or t - self.pending_since >= c.contact_wait_s):
+            self._switch(t, self.pending)
         return self.mode, "policy"
 
     def force(self, t: float, mode: int) -> None:
@@ -103,5 +128,6 @@ class ConfidenceGate:
         self.mode = mode
         self.last_switch_t = t
         self.candidate, self.count = NO_CANDIDATE, 0
+        self.pending = NO_CANDIDATE
         self.hold_until = -math.inf
         self._discard_until = t

@@ -49,6 +49,8 @@ def test_safe_mode_names_a_terrain() -> None:
         ("decision", {"min_dwell_s": -0.1}, "decision.min_dwell_s"),
         ("decision", {"manual_hold_s": "long"}, "decision.manual_hold_s"),
         ("decision", {"dwell": 1.0}, "decision.dwell"),
+        ("decision", {"at_contact": "yes"}, "decision.at_contact"),
+        ("decision", {"contact_wait_s": -0.5}, "decision.contact_wait_s"),
         ("safety", {"recovery_s": -1.0}, "safety.recovery_s"),
         ("safety", {"max_age_s": 0.0}, "safety.max_age_s"),
         ("safety", {"max_counter_errors": -1}, "safety.max_counter_errors"),
