@@ -118,7 +118,11 @@ def candidates(base: DecisionConfig, grid: Mapping[str, Sequence[Any]] = GRID) -
     out = []
     for combo in itertools.product(*(grid[k] for k in keys)):
         cand = dataclasses.replace(base, **dict(zip(keys, combo, strict=True)))
-        if not cand.at_contact and "contact_wait_s" in grid and cand.contact_wait_s != grid["contact_wait_s"][0]:
+        if (
+            not cand.at_contact
+            and "contact_wait_s" in grid
+            and cand.contact_wait_s != grid["contact_wait_s"][0]
+        ):
             continue
         out.append(cand)
     return out

@@ -1,0 +1,76 @@
+"""The gate's development sweep: its candidates, its scoring on a recorded stream and its rule."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from exo_daemon.config import DecisionConfig
+from exo_daemon.evaluation import gate_sweep
+from exo_daemon.evaluation.gating import gate_modes
+
+
+def test_candidates_cover_the_grid_and_skip_a_wait_that_does_not_act() -> None:
+    grid = {"switch_ticks": (3, 5), "at_contact": (False, True), "contact_wait_s": (0.5, 1.0)}
+    got = gate_sweep.candidates(gate_sweep.REFERENCE, grid)
+    keys = {(c.switch_ticks, c.at_contact, c.contact_wait_s) for c in got}
+    assert len(got) == len(keys) == 2 * (1 + 2)
+    assert all(c.manual_hold_s == gate_sweep.REFERENCE.manual_hold_s for c in got)
+    assert len(gate_sweep.candidates(gate_sweep.REFERENCE)) == 4 * 4 * 3 * (1 + 2)
+
+
+def stream(seed: int = 0) -> dict[str, Any]:
+    """Two terrains alternating every 5 s at 33 Hz; noisy but mostly right probabilities."""
+    rng = np.random.default_rng(seed)
+    labels = np.repeat(np.arange(12) % 2, 165)
+    p1 = np.clip(np.where(labels == 1, 0.85, 0.15) + rng.normal(0, 0.25, labels.size), 0.0, 1.0)
+    probs = np.stack([1 - p1, p1], axis=1).astype(np.float32)
+    contacts = np.zeros(labels.size, dtype=bool)
+    contacts[::16] = True
+    return {
+        "probs": probs, "labels": labels, "contacts": contacts, "has_contacts": np.array(True),
+        "rate_hz": np.array(33.0), "dataset": np.array("synthetic"), "montage": np.array("full"),
+    }  # fmt: skip
+
+
+def test_score_candidate_scores_the_replayed_gate() -> None:
+    s = stream()
+    cand = DecisionConfig(switch_ticks=5, min_dwell_s=0.5, at_contact=True)
+    got = gate_sweep.score_candidate(s, cand, ("walk", "stairs"), 0)
+    modes = gate_modes(s["probs"], 33.0, cand, 0, s["contacts"])
+    assert np.isclose(got["accuracy"], np.mean(modes == s["labels"]))
+    assert got["n_changes"] == 11
+    assert 0.0 <= got["by_second_contact"] <= 1.0
+    slow = gate_sweep.score_candidate(s, DecisionConfig(switch_ticks=30, min_dwell_s=1.5), ("a", "b"), 0)
+    assert slow["false_switches_per_min_steady"] <= got["false_switches_per_min_steady"]
+    assert slow["transition_accuracy"] < got["transition_accuracy"]
+
+
+def row(fs: float, trans: float, by2: float) -> dict[str, Any]:
+    m = {"false_switches_per_min_steady": fs, "transition_accuracy": trans, "by_second_contact": by2}
+    return {"params": {}, "folds": {}, "mean": m}
+
+
+def test_choose_applies_the_rule() -> None:
+    rows = [
+        row(2.0, 0.80, 0.70),  # the reference
+        row(0.1, 0.70, 0.90),  # transitional accuracy 10 points down: out
+        row(0.2, 0.80, 0.60),  # fewer changes by the 2nd contact: out
+        row(0.5, 0.795, 0.70),  # within the 1-point tolerance
+        row(0.5, 0.81, 0.75),  # same false switches, better transitions: the winner
+    ]
+    assert gate_sweep.choose(rows) == 4
+    assert gate_sweep.choose(rows[:3]) == 0  # nothing admissible beats the reference
+
+
+def test_sweep_puts_the_reference_first_and_averages_the_folds(tmp_path: Any) -> None:
+    streams = {"a": stream(0), "b": stream(1)}
+    rows = gate_sweep.sweep(streams, gate_sweep.REFERENCE, {"switch_ticks": (3,)})
+    assert len(rows) == 2 and rows[0]["params"] == {"switch_ticks": 5}
+    acc = [rows[1]["folds"][k]["accuracy"] for k in "ab"]
+    assert np.isclose(rows[1]["mean"]["accuracy"], np.mean(acc))
+    path = tmp_path / "a.npz"
+    np.savez_compressed(path, **stream(0))
+    assert gate_sweep.main(["sweep", str(path), "--json", str(tmp_path / "rows.json")]) == 0
+    assert (tmp_path / "rows.json").exists()
