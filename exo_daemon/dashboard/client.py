@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -25,6 +26,25 @@ ENCODINGS = {
     "predictions": zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema("exo.predictions.v1"),
     "status": zenoh.Encoding.APPLICATION_JSON,
 }
+
+
+#: How many of the latest mode switches a dashboard keeps.
+SWITCHES_KEPT = 20
+
+
+@dataclass(frozen=True, slots=True)
+class Switch:
+    """A change of the published terrain between two mode samples; ``at`` is the receive time (s).
+
+    ``at_contact``: the sample that brought it had the foot-contact flag (docs/protocol.md, mode).
+    """
+
+    at: float
+    tick: int
+    old: int
+    new: int
+    at_contact: bool
+    manual: bool
 
 
 @dataclass
@@ -45,6 +65,15 @@ class DashboardState:
     bad_messages: int = 0
     last_error: str = ""
     counts: dict[str, int] = field(default_factory=dict)
+    switches: deque[Switch] = field(default_factory=lambda: deque(maxlen=SWITCHES_KEPT))
+
+    def see_mode(self, m: P.ModeMessage, at: float) -> None:
+        """Take a new mode sample; a changed terrain is recorded as a :class:`Switch`."""
+        if self.mode is not None and m.terrain != self.mode.terrain:
+            self.switches.append(
+                Switch(at, m.tick, self.mode.terrain, m.terrain, m.at_contact, m.manual_override)
+            )
+        self.mode, self.mode_at = m, at
 
 
 def _terrain_name(state: DashboardState, index: int) -> str:
@@ -99,6 +128,12 @@ def render(state: DashboardState, now: float) -> str:
         lines.append(
             f"terrain: {_terrain_name(state, m.terrain)}  confidence {m.confidence:.3f}  tick {m.tick}"
             f"  model v{m.model_version}  age {now - state.mode_at:.2f}s  {' '.join(flags)}".rstrip()
+        )
+    for sw in list(state.switches)[-3:][::-1]:
+        how = "at a foot contact" if sw.at_contact else "not at a foot contact"
+        lines.append(
+            f"switch: {_terrain_name(state, sw.old)} -> {_terrain_name(state, sw.new)}  tick {sw.tick}  "
+            f"{how}{'  MANUAL' if sw.manual else ''}  {now - sw.at:.1f}s ago"
         )
     if state.probs is not None:
         lines.append("probabilities:")
@@ -164,8 +199,7 @@ class DashboardClient:
         return callback
 
     def _mode(self, data: bytes) -> None:
-        self.state.mode = P.decode_mode(data)
-        self.state.mode_at = time.monotonic()
+        self.state.see_mode(P.decode_mode(data), time.monotonic())
 
     def _probs(self, data: bytes) -> None:
         self.state.probs = P.decode_probs(data)

@@ -69,6 +69,10 @@ def _num(x: Any, digits: int = 4) -> float | None:
     return round(v, digits) if math.isfinite(v) else None
 
 
+def _index(terrain: int) -> int | None:
+    return None if terrain == P.NO_TERRAIN else terrain
+
+
 def _nums(a: Any, digits: int = 4) -> list[float | None]:
     return [_num(v, digits) for v in np.asarray(a, dtype=np.float64).reshape(-1)]
 
@@ -217,6 +221,7 @@ class WebHub(DashboardClient):
                     "manual": m.manual_override,
                     "safe": m.safe_mode,
                     "fault": m.fault,
+                    "at_contact": m.at_contact,
                     "tick": m.tick,
                     "model_version": m.model_version,
                 }
@@ -228,6 +233,11 @@ class WebHub(DashboardClient):
                     if b >= now - TIMELINE_S
                 ],
                 "labels": [[round(t - now, 3), i] for t, i in self._labels_seen if t >= now - TIMELINE_S],
+                "switches": [
+                    [round(sw.at - now, 3), sw.tick, _index(sw.old), _index(sw.new), sw.at_contact, sw.manual]
+                    for sw in st.switches
+                    if sw.at >= now - TIMELINE_S
+                ],
             }
             pr = st.predictions
             return {

@@ -25,7 +25,8 @@ NO_TERRAIN = 0xFF  # terrain index meaning "no decision" (e.g. safe mode before 
 FLAG_MANUAL_OVERRIDE = 0x01  # the published terrain is the user's manual selection
 FLAG_SAFE_MODE = 0x02  # the daemon is in safe mode (the terrain is the safe default)
 FLAG_FAULT = 0x04  # at least one fault is active (details in the status JSON)
-KNOWN_FLAGS = FLAG_MANUAL_OVERRIDE | FLAG_SAFE_MODE | FLAG_FAULT
+FLAG_AT_CONTACT = 0x08  # a foot made contact on this tick: a terrain change here came at a foot contact
+KNOWN_FLAGS = FLAG_MANUAL_OVERRIDE | FLAG_SAFE_MODE | FLAG_FAULT | FLAG_AT_CONTACT
 
 _MODE = struct.Struct("<BBBBfIIQ")  # version, type, flags, terrain, confidence, tick, model, t_ns
 _ARRAY_HEAD = struct.Struct("<BBHBBHIIQ")  # version, type, count, groups, 0, 0, tick, model, t_ns
@@ -61,6 +62,10 @@ class ModeMessage:
     def fault(self) -> bool:
         return bool(self.flags & FLAG_FAULT)
 
+    @property
+    def at_contact(self) -> bool:
+        return bool(self.flags & FLAG_AT_CONTACT)
+
 
 @dataclass(frozen=True, slots=True)
 class ProbsMessage:
@@ -87,12 +92,15 @@ class PredictionsMessage:
     t_ns: int
 
 
-def mode_flags(*, manual_override: bool = False, safe_mode: bool = False, fault: bool = False) -> int:
+def mode_flags(
+    *, manual_override: bool = False, safe_mode: bool = False, fault: bool = False, at_contact: bool = False
+) -> int:
     """The flags byte of a mode message."""
     return (
         (FLAG_MANUAL_OVERRIDE if manual_override else 0)
         | (FLAG_SAFE_MODE if safe_mode else 0)
         | (FLAG_FAULT if fault else 0)
+        | (FLAG_AT_CONTACT if at_contact else 0)
     )
 
 

@@ -75,6 +75,12 @@ function showTimeline(msg) {
   const labels = tl.labels.map(([t, i]) =>
     `<div class="tick" style="left:${pos(t)}%" title="label: ${name(i)}"></div>`);
   $("lane-select").innerHTML = manual.concat(labels).join("");
+  const sw = tl.switches || [];
+  $("lane-mode").innerHTML += sw.map(([t, , a, b, contact]) =>
+    `<div class="switch${contact ? " contact" : ""}" style="left:${pos(t)}%" title="${name(a)} → ${name(b)}: ${contact ? "at a foot contact" : "not at a foot contact"}"></div>`).join("");
+  $("switches").innerHTML = sw.slice(-5).reverse().map(([t, tick, a, b, contact, manual]) =>
+    `<li>${fmt(-t, 1)} s ago · tick ${tick}: ${name(a)} → ${name(b)} <span class="${contact ? "good" : "warn"}">` +
+    `${contact ? "at a foot contact" : "not at a foot contact"}</span>${manual ? " (manual)" : ""}</li>`).join("") || "<li>none in the last minute</li>";
 }
 
 function showLegend(terrains) {
