@@ -101,11 +101,12 @@ zenoh:
     label_publishers: []  # may put <prefix>/terrain/label
     mode_subscribers: []  # may subscribe to mode/probs/predictions/status, query, watch <prefix>/alive
 decision:                 # terrain gate (exo_daemon.decision.gate)
-  confidence_threshold: 0.6  # a tick counts as confident when the policy's top probability reaches this
-  switch_ticks: 5         # consecutive confident ticks of the same new terrain before switching
+  confidence_threshold: 0.5  # a tick counts as confident when the policy's top probability reaches this
+  switch_ticks: 3         # consecutive confident ticks of the same new terrain before switching
   min_dwell_s: 0.5        # no policy switch sooner than this after the previous switch
   at_contact: true        # a due switch waits for a foot contact (montages with a contact signal)
-  contact_wait_s: 1.0     # ...at most this long, then switches anyway (feet at rest, unseen steps)
+  contact_wait_s: 0.5     # ...at most this long, then switches anyway (feet at rest, unseen steps)
+  stepless_at_once: true  # ...except into or out of a mode without steps (standing, sitting): when due
   manual_window_s: 0.1    # a manual selection at most this old is fresh and applies at once
   manual_hold_s: 2.5      # ...and holds its mode this long (from the selection) against the policy:
                           # two repeats of the user switch's 1 s broadcast and a margin (docs/method.md §7)

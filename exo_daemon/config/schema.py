@@ -325,11 +325,12 @@ class DecisionConfig:
     """Terrain gate (:mod:`exo_daemon.decision.gate`): switch after ``switch_ticks`` confident ticks, then dwell,
     at a foot contact (``at_contact``, at most ``contact_wait_s`` late); manual overrides."""
 
-    confidence_threshold: float = field(default=0.6, metadata={"range": (0.0, 1.0)})
-    switch_ticks: int = field(default=5, metadata={"range": (1, 100_000)})
+    confidence_threshold: float = field(default=0.5, metadata={"range": (0.0, 1.0)})
+    switch_ticks: int = field(default=3, metadata={"range": (1, 100_000)})
     min_dwell_s: float = field(default=0.5, metadata={"range": (0.0, 3600.0)})
     at_contact: bool = True
-    contact_wait_s: float = field(default=1.0, metadata={"range": (0.0, 60.0)})
+    contact_wait_s: float = field(default=0.5, metadata={"range": (0.0, 60.0)})
+    stepless_at_once: bool = True
     manual_window_s: float = field(default=0.1, metadata={"range": (0.0, 60.0)})  # max age of a fresh pick
     manual_hold_s: float = field(default=2.5, metadata={"range": (0.0, 3600.0)})
 

@@ -6,9 +6,13 @@ on 127.0.0.1 (multicast scouting off); a second Zenoh session subscribes to the 
 would. The daemon starts from the shipped population model (``packaged:paper_synthetic``, trained on
 other simulated participants; docs/models.md), so the participant walking is one it has never seen.
 Optionally (``warmup_s``) it first learns, in lockstep, from simulated minutes of the same participant.
-Live, for the first two thirds the user's mode selections reach the daemon (it keeps learning from
-them); in the last third they are withheld, so what is scored there is the controller deciding alone:
-the published mode (after the confidence gate), the int8 net's raw votes and the transition latency.
+Live, at first the user's mode selections reach the daemon (it keeps learning from them); then they
+are withheld (:func:`demo_phases`: the withheld part holds :data:`WITHHELD_CHANGES` terrain changes when
+the run is long enough), and what is scored, from the tick on which no selection can still reach the
+gate or the learner, is the controller deciding alone: the published mode (after the confidence gate),
+the int8 net's raw votes, and at the changes the latency, the share decided by the second foot contact
+and the false switches per minute (:mod:`exo_daemon.evaluation.transitions`; the contacts are the ones
+the decision stage found). The live line shows each switch and whether it came at a foot contact.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -27,7 +32,7 @@ import zenoh
 
 from exo_daemon.canbus.ingest import CanIngest
 from exo_daemon.config import Config, default_config
-from exo_daemon.evaluation import metrics
+from exo_daemon.evaluation.transitions import MIN_NEW_LABEL_S, stepless_indices, transition_metrics
 from exo_daemon.model import PAPER_MODEL, ModelError, check_init
 from exo_daemon.runtime import flushed_denormals
 from exo_daemon.zenoh_link import protocol as P
@@ -46,6 +51,8 @@ log = logging.getLogger(__name__)
 
 DEMO_SEGMENT_S = 10.0
 DEMO_MODEL = PAPER_MODEL
+#: Terrain changes the withheld part of a long enough demo holds.
+WITHHELD_CHANGES = 4
 
 
 def demo_scenario(seconds: float, terrains: tuple[str, ...]) -> Scenario:
@@ -60,6 +67,21 @@ def demo_scenario(seconds: float, terrains: tuple[str, ...]) -> Scenario:
         tuple(Segment(terrains[i % len(terrains)], DEMO_SEGMENT_S) for i in range(n)),
         transition_s=0.5,
     )
+
+
+def demo_phases(seconds: float, config: Config, label_max_age_s: float) -> tuple[float, float]:
+    """``(labels_until_s, scored_from_s)`` of a demo of ``seconds``.
+
+    The selections stop at ``labels_until_s``; the last one made then still holds the gate for
+    ``decision.manual_hold_s`` and reaches the learner while at most ``label_max_age_s`` old, so scoring
+    starts one tick after both. The withheld part holds :data:`WITHHELD_CHANGES` changes (each new terrain
+    lasting at least :data:`~exo_daemon.evaluation.transitions.MIN_NEW_LABEL_S`) if that leaves at least
+    a third of the run labelled; otherwise the selections stop at two thirds.
+    """
+    settle = max(config.decision.manual_hold_s, label_max_age_s) + 1.0 / config.loop.rate_hz
+    need = settle + WITHHELD_CHANGES * DEMO_SEGMENT_S + MIN_NEW_LABEL_S
+    until = seconds - need if seconds - need >= seconds / 3.0 else seconds * 2.0 / 3.0
+    return until, until + settle
 
 
 class _ModeSubscriber:
@@ -241,12 +263,13 @@ def run_demo(
     """
     if not seconds > 0 or not warmup_s >= 0:
         raise ValueError(f"seconds must be > 0 and warmup_s >= 0; got {seconds!r}, {warmup_s!r}")
-    train_until = seconds * 2.0 / 3.0
     base = default_config()
     config = dataclasses.replace(base, policy=dataclasses.replace(base.policy, init=init))
     if init:
         check_init(init, config)  # the demo's bus is virtual: simulated models are allowed
-    rig = SimRig(seconds, participant, labels_until_s=train_until, listen=listen, config=config)
+    rig = SimRig(seconds, participant, labels_until_s=math.inf, listen=listen, config=config)
+    train_until, scored_from = demo_phases(seconds, rig.config, rig.daemon.label_max_age_s)
+    rig.labels_until_s = train_until
     print(watch_commands(rig.endpoint, rig.config.zenoh.prefix), flush=True)
     rig.daemon.restore()  # the shipped model first, so the warm-up personalizes it
     if init and rig.daemon.restore_status != "initial_model":
@@ -257,7 +280,7 @@ def run_demo(
     subscriber = _ModeSubscriber(rig.endpoint, rig.config.zenoh.prefix, len(terrains))
     time.sleep(0.5)  # let the subscriber's session connect
     scored = {"train": [0, 0], "test": [0, 0], "policy": [0, 0], "policy_test": [0, 0]}
-    withheld: dict[str, list[int]] = {"truth": [], "mode": []}
+    withheld: dict[str, list[int]] = {"truth": [], "mode": [], "contact": []}
     next_print = [1.0]
     pipe = rig.daemon.pipeline
 
@@ -265,19 +288,27 @@ def run_demo(
 
     def show(k: int, t: float, d: Any) -> None:
         elapsed = rig.elapsed(t)
-        phase = "train" if elapsed <= train_until else "test"
-        scored[phase][0] += int(d.mode == rig.truth)
-        scored[phase][1] += 1
+        phase = "train" if elapsed <= train_until else "settle" if elapsed < scored_from else "test"
+        if phase != "settle":
+            scored[phase][0] += int(d.mode == rig.truth)
+            scored[phase][1] += 1
         if phase == "test":
             withheld["truth"].append(rig.truth)
             withheld["mode"].append(d.mode)
+            withheld["contact"].append(int(d.at_contact))
+        if d.switched:
+            print(
+                f"{elapsed:5.1f}s {phase:6} switch to {d.terrain:<13} ({d.source}) "
+                f"{'at a foot contact' if d.at_contact else 'not at a foot contact'}; truth {terrains[rig.truth]}",
+                flush=True,
+            )
         r = rig.daemon.last_result
         if r is not None:  # test-then-train: the int8 net's vote before this tick's label reached it
             hit = int(r.terrain == rig.truth)
             recent.append(hit)
             scored["policy"][0] += hit
             scored["policy"][1] += 1
-            if phase == "test":
+            if phase == "test":  # the raw votes, on the same scored ticks
                 scored["policy_test"][0] += hit
                 scored["policy_test"][1] += 1
         if elapsed >= next_print[0]:
@@ -285,7 +316,7 @@ def run_demo(
             conf = 0.0 if d.confidence != d.confidence else d.confidence
             acc = sum(recent) / len(recent) if recent else 0.0
             print(
-                f"{elapsed:5.1f}s {phase:5}  truth {terrains[rig.truth]:<13} mode {d.terrain:<13} "
+                f"{elapsed:5.1f}s {phase:6} truth {terrains[rig.truth]:<13} mode {d.terrain:<13} "
                 f"({d.source:6} {conf:4.2f})  policy right {acc:4.0%} of the last 5 s  "
                 f"updates {pipe.learner_updates():5d}  faults {','.join(d.faults) or '-'}",
                 flush=True,
@@ -293,15 +324,37 @@ def run_demo(
 
     timing = rig.run(on_tick=show)
     daemon = rig.daemon
+    rate = rig.config.loop.rate_hz
+    changes = transition_metrics(
+        withheld["mode"], withheld["truth"], rate, withheld["contact"], stepless_indices(terrains)
+    )
     summary = {
         "ticks": daemon.counters.ticks,
         "deadline_misses": int(daemon.loop.stats.misses),
         "accuracy": _ratio(*scored["test"]),
         "policy_accuracy_withheld": _ratio(*scored["policy_test"]),
-        "transition_latency_s_median": round(
-            metrics.median_transition_latency_s(withheld["mode"], withheld["truth"], rig.config.loop.rate_hz),
-            3,
-        ),
+        "transition_latency_s_median": _round(changes["latency_s_median"]),
+        "withheld": {
+            "labels_until_s": round(train_until, 3),
+            "scored_from_s": round(scored_from, 3),
+            "ticks": scored["test"][1],
+            "changes": changes["n_changes"],
+            "changes_with_contacts": changes["n_changes_with_contacts"],
+            "by_second_contact": _round(changes["by_second_contact"]),
+            "false_switches_per_min_steady": _round(changes["false_switches_per_min_steady"]),
+            "false_switches_per_min_transition": _round(changes["false_switches_per_min_transition"]),
+            "switches": int(
+                sum(a != b for a, b in zip(withheld["mode"], withheld["mode"][1:], strict=False))
+            ),
+            "switches_at_contact": int(
+                sum(
+                    a != b and c
+                    for a, b, c in zip(
+                        withheld["mode"], withheld["mode"][1:], withheld["contact"][1:], strict=False
+                    )
+                )
+            ),
+        },
         "accuracy_while_labelled": _ratio(*scored["train"]),
         "policy_prequential_accuracy": _ratio(*scored["policy"]),
         "init": init,
@@ -357,14 +410,29 @@ def _ratio(hits: int, n: int) -> float:
     return round(hits / n, 4) if n else 0.0
 
 
+def _round(v: float) -> float | None:
+    """A figure for the JSON summary: None when undefined (NaN)."""
+    return None if not math.isfinite(v) else round(float(v), 3)
+
+
+def _fig(v: float | None, fmt: str) -> str:
+    return "—" if v is None else format(v, fmt)
+
+
 def _format_summary(s: dict[str, Any]) -> str:
-    t = s["timing"]
+    t, w = s["timing"], s["withheld"]
+    by2 = _fig(None if w["by_second_contact"] is None else 100 * w["by_second_contact"], ".0f")
     return (
         f"\nsummary: {s['ticks']} ticks, {s['deadline_misses']} deadline misses, "
         f"tick p50 {t.get('work_p50_ms', 0):.2f} ms / p99 {t.get('work_p99_ms', 0):.2f} ms\n"
-        f"  while the user's selections were withheld: published mode right {s['accuracy']:.1%}, "
+        f"  while the user's selections were withheld (scored from {w['scored_from_s']:.1f} s, "
+        f"{w['ticks']} ticks, {w['changes']} terrain changes): published mode right {s['accuracy']:.1%}, "
         f"the int8 net's raw votes right {s['policy_accuracy_withheld']:.1%}, median transition "
-        f"latency {s['transition_latency_s_median']:.2f} s\n"
+        f"latency {_fig(s['transition_latency_s_median'], '.2f')} s\n"
+        f"  false switches per minute {_fig(w['false_switches_per_min_steady'], '.2f')} in steady state, "
+        f"{_fig(w['false_switches_per_min_transition'], '.2f')} within 1 s of a change; changes decided by the "
+        f"second foot contact {by2} % (of {w['changes_with_contacts']} with contacts); "
+        f"{w['switches_at_contact']} of {w['switches']} switches at a foot contact\n"
         f"  started from: {s['init'] or 'nothing (untrained)'} ({s['restore']})\n"
         f"  mode samples received by the subscriber: {s['mode_samples_received']}, "
         f"mode switches: {s['mode_switches']}, learner updates: {s['learner_updates']}, "

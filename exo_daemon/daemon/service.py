@@ -321,6 +321,7 @@ class Daemon:
             manual_override=d.source == "manual",
             safe_mode=d.safe,
             fault=bool(d.faults),
+            at_contact=d.at_contact,
         )
         if r is not None:
             self.outputs.publish_probs(r.probs, tick=tick, t_ns=t_ns, model_version=version)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
 from exo_daemon.config import Config
-from exo_daemon.features.contacts import ContactDetector
+from exo_daemon.features.contacts import ContactDetector, stepless_indices
 from exo_daemon.sample_set import SampleSet
 
 if TYPE_CHECKING:  # the pipeline pulls in torch; only its type is needed here
@@ -80,7 +80,9 @@ class Decider:
         self.terrains = config.terrains
         self.safe_mode = safe_mode_index(config)
         self.monitor = SafetyMonitor(config)
-        self.gate = ConfidenceGate(config.decision, len(config.terrains), self.safe_mode)
+        self.gate = ConfidenceGate(
+            config.decision, len(config.terrains), self.safe_mode, stepless_indices(config.terrains)
+        )
         self.contacts = ContactDetector.from_montage(config.montage, config.loop.rate_hz)
         self._mode = self.safe_mode
         self._last_t = -math.inf

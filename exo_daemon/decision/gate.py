@@ -11,8 +11,10 @@ Safe timing (docs/method.md §11): with ``at_contact`` and a foot-contact signal
 a switch that is due waits for a foot contact and happens on that tick, the moment the new mode's
 assistance is needed; it is dropped if a confident vote for another terrain or for the current mode
 comes first (an unconfident tick does not drop it), and it happens without a contact once it has waited
-``contact_wait_s`` (the feet at rest: standing, or steps the detector does not see). Without a contact
-signal the switch happens when due, as above.
+``contact_wait_s`` (the feet at rest: standing, or steps the detector does not see). With
+``stepless_at_once``, a switch into or out of a mode without steps (``stepless``: standing, sitting)
+does not wait: there is no gait cycle on one side. Without a contact signal the switch happens when
+due, as above.
 
 Manual: a fresh selection (at most ``manual_window_s`` old) sets the mode at once and holds it against the
 policy for ``manual_hold_s`` from the moment it was made. The policy's run keeps counting during a hold,
@@ -37,11 +39,18 @@ NO_CANDIDATE = -1
 class ConfidenceGate:
     """Hysteresis over the policy's terrain votes, plus the manual override. Pure: time is passed in."""
 
-    def __init__(self, config: DecisionConfig, n_terrains: int, initial_mode: int) -> None:
+    def __init__(
+        self,
+        config: DecisionConfig,
+        n_terrains: int,
+        initial_mode: int,
+        stepless: frozenset[int] = frozenset(),
+    ) -> None:
         if not 0 <= initial_mode < n_terrains:
             raise ValueError(f"initial_mode {initial_mode} is not a terrain index in [0, {n_terrains})")
         self.config = config
         self.n_terrains = n_terrains
+        self.stepless = stepless
         self.mode = initial_mode
         self.candidate = NO_CANDIDATE
         self.count = 0
@@ -115,7 +124,8 @@ class ConfidenceGate:
             return self.mode, "manual"
         c = self.config
         if self.count >= c.switch_ticks and t - self.last_switch_t >= c.min_dwell_s:
-            if contact is None or not c.at_contact:
+            stepless = c.stepless_at_once and (self.mode in self.stepless or self.candidate in self.stepless)
+            if contact is None or not c.at_contact or stepless:
                 self._switch(t, self.candidate)
             elif self.pending != self.candidate:
                 self.pending, self.pending_since = self.candidate, t

@@ -34,16 +34,21 @@ from .gating import gate_modes
 from .transitions import STEADY_STATE_S, stepless_indices, transition_metrics
 
 #: The gate the choice starts from (the packaged gate before contact timing), row 0 of every sweep.
-REFERENCE = DecisionConfig(confidence_threshold=0.6, switch_ticks=5, min_dwell_s=0.5, at_contact=False)
-#: The candidate grid: every combination is tried and reported (``contact_wait_s`` with contact timing
-#: only, where it acts).
+REFERENCE = DecisionConfig(
+    confidence_threshold=0.6, switch_ticks=5, min_dwell_s=0.5, at_contact=False, stepless_at_once=False
+)
+#: The candidate grid: every combination is tried and reported (the :data:`CONTACT_KEYS` with contact
+#: timing only, where they act).
 GRID: dict[str, tuple[Any, ...]] = {
     "confidence_threshold": (0.5, 0.6, 0.7, 0.8),
     "switch_ticks": (3, 5, 7, 9),
     "min_dwell_s": (0.5, 1.0, 1.5),
     "at_contact": (False, True),
     "contact_wait_s": (0.5, 1.0),
+    "stepless_at_once": (False, True),
 }
+#: Keys that act only with contact timing.
+CONTACT_KEYS = ("contact_wait_s", "stepless_at_once")
 #: The rule's tolerance on transitional accuracy (below the reference's, mean over the folds).
 TRANSITION_TOLERANCE = 0.01
 
@@ -96,9 +101,10 @@ def score_candidate(
     rate = float(stream["rate_hz"])
     labels = np.asarray(stream["labels"], dtype=np.int64)
     contacts = np.asarray(stream["contacts"], dtype=bool) if bool(stream["has_contacts"]) else None
-    modes = gate_modes(stream["probs"], rate, decision, safe_mode, contacts)
+    stepless = stepless_indices(tuple(terrains))
+    modes = gate_modes(stream["probs"], rate, decision, safe_mode, contacts, stepless)
     steady = metrics.steady_state_mask(labels, round(STEADY_STATE_S * rate))
-    ch = transition_metrics(modes, labels, rate, contacts, stepless_indices(tuple(terrains)))
+    ch = transition_metrics(modes, labels, rate, contacts, stepless)
     return {
         "accuracy": metrics.accuracy(modes, labels),
         "steady_state_accuracy": metrics.accuracy(modes, np.where(steady, labels, metrics.UNLABELED)),
@@ -113,16 +119,13 @@ def score_candidate(
 
 def candidates(base: DecisionConfig, grid: Mapping[str, Sequence[Any]] = GRID) -> list[DecisionConfig]:
     """Every combination of ``grid`` over ``base`` (the manual keys stay ``base``'s); without contact
-    timing, ``contact_wait_s`` takes its first value only (it does not act)."""
+    timing, the :data:`CONTACT_KEYS` take their first value only (they do not act)."""
     keys = list(grid)
     out = []
     for combo in itertools.product(*(grid[k] for k in keys)):
         cand = dataclasses.replace(base, **dict(zip(keys, combo, strict=True)))
-        if (
-            not cand.at_contact
-            and "contact_wait_s" in grid
-            and cand.contact_wait_s != grid["contact_wait_s"][0]
-        ):
+        idle = [k for k in CONTACT_KEYS if k in grid and getattr(cand, k) != grid[k][0]]
+        if not cand.at_contact and idle:
             continue
         out.append(cand)
     return out

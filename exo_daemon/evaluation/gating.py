@@ -18,14 +18,15 @@ from exo_daemon.decision.gate import ConfidenceGate
 
 def gate_modes(
     probs: ArrayLike, rate_hz: float, decision: DecisionConfig, initial_mode: int,
-    contacts: ArrayLike | None = None,
+    contacts: ArrayLike | None = None, stepless: frozenset[int] = frozenset(),
 ) -> NDArray[np.int64]:  # fmt: skip
     """The gated mode per tick for ``probs[T, K]``, with tick i at ``t = i / rate_hz``.
 
     Each tick votes ``(argmax_k p_k, max_k p_k)``; a row with a non-finite probability gives no vote
     (as the daemon treats a malformed policy output). ``contacts[T]``: a foot contact on each tick
     (the causal detector's, as the daemon's :class:`~exo_daemon.decision.decider.Decider` runs it);
-    None: no contact signal. No manual selections are applied.
+    None: no contact signal. ``stepless``: the terrains without steps (the gate's). No manual selections
+    are applied.
     """
     p = np.asarray(probs, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] < 1:
@@ -35,7 +36,7 @@ def gate_modes(
     c = None if contacts is None else np.asarray(contacts, dtype=bool).ravel()
     if c is not None and c.size != p.shape[0]:
         raise ValueError(f"contacts and probs differ in length: {c.size} vs {p.shape[0]}")
-    gate = ConfidenceGate(decision, n_terrains=p.shape[1], initial_mode=initial_mode)
+    gate = ConfidenceGate(decision, n_terrains=p.shape[1], initial_mode=initial_mode, stepless=stepless)
     finite: NDArray[np.bool_] = np.all(np.isfinite(p), axis=1)
     terrain = np.argmax(np.where(np.isfinite(p), p, -np.inf), axis=1)
     confidence = p[np.arange(p.shape[0]), terrain] if p.shape[0] else np.zeros(0)

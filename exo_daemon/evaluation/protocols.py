@@ -102,7 +102,9 @@ def gate_scores(
     """The confidence gate run over ``probs`` on a virtual clock: accuracy, latency, false switches, and
     the change figures (:func:`.transitions.transition_metrics`, ``contacts`` per tick or None)."""
     rate = config.loop.rate_hz
-    modes = gate_modes(probs, rate, config.decision, safe_mode_index(config), contacts)
+    modes = gate_modes(
+        probs, rate, config.decision, safe_mode_index(config), contacts, stepless_indices(config.terrains)
+    )
     y = labels if mask is None else np.where(mask, labels, metrics.UNLABELED)
     return {
         "accuracy": metrics.accuracy(modes, y),

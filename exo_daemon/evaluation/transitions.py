@@ -21,7 +21,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from exo_daemon.config import Config
+from exo_daemon.features.contacts import STEPLESS_MODES as STEPLESS_MODES  # a change into one: seconds only
 from exo_daemon.features.contacts import detect_contacts
+from exo_daemon.features.contacts import stepless_indices as stepless_indices
 from exo_daemon.state.normalize import Normalizer
 
 from . import metrics
@@ -32,8 +34,6 @@ BY_CONTACT = 2  # ... and by this foot contact on the new terrain
 #: Both feet together make about two contacts a second in walking; below this the detector is blind.
 MIN_CONTACT_RATE_HZ = 0.75
 STEADY_STATE_S = 1.0  # a tick this close to a label change is a transition tick (docs/method.md §6)
-#: Terrain names with no steps: a change into one is timed in seconds only.
-STEPLESS_MODES = frozenset({"standing", "sitting", "sitting_down", "standing_up"})
 #: The per-participant summary fields (:func:`transition_metrics`), in report order.
 FIELDS = (
     "n_changes",
@@ -52,10 +52,6 @@ def recording_contacts(config: Config, states: ArrayLike) -> NDArray[np.bool_] |
     phys = Normalizer(config.montage).to_physical(np.asarray(states, dtype=np.float64))
     feet = detect_contacts(config.montage, phys, config.loop.rate_hz)
     return None if feet is None else np.asarray(feet.any(axis=1), dtype=bool)
-
-
-def stepless_indices(terrains: tuple[str, ...] | list[str]) -> frozenset[int]:
-    return frozenset(i for i, name in enumerate(terrains) if name in STEPLESS_MODES)
 
 
 def scored_changes(

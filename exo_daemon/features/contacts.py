@@ -56,8 +56,15 @@ _UNIT_SCALE = {
     "m/s^2": 1.0 / 9.80665,
     "m/s2": 1.0 / 9.80665,
 }
+#: Terrain names with no steps (no contact marks a safe moment or counts a change's steps in them).
+STEPLESS_MODES = frozenset({"standing", "sitting", "sitting_down", "standing_up"})
 _INERTIAL_RE = re.compile(r"^(acc|gyro)_([lr])([fs])_[xyz]$")
 SIDES = ("l", "r")
+
+
+def stepless_indices(terrains: Sequence[str]) -> frozenset[int]:
+    """The indices of the :data:`STEPLESS_MODES` in ``terrains``."""
+    return frozenset(i for i, name in enumerate(terrains) if name in STEPLESS_MODES)
 
 
 @dataclass(frozen=True, slots=True)

@@ -160,9 +160,12 @@ class ZenohOutputs:
         manual_override: bool = False,
         safe_mode: bool = False,
         fault: bool = False,
+        at_contact: bool = False,
     ) -> bool:
         """``<prefix>/terrain/mode``; ``terrain=None`` means no decision (sent as 255)."""
-        flags = P.mode_flags(manual_override=manual_override, safe_mode=safe_mode, fault=fault)
+        flags = P.mode_flags(
+            manual_override=manual_override, safe_mode=safe_mode, fault=fault, at_contact=at_contact
+        )
         index = P.NO_TERRAIN if terrain is None else terrain
         msg = P.ModeMessage(index, confidence, tick, model_version, t_ns, flags)
         return self._put(self._mode, lambda: P.encode_mode(msg, len(self.terrains)))

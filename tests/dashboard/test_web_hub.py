@@ -53,9 +53,11 @@ def hub(link: Link, daemon: ZenohOutputs) -> Iterator[WebHub]:
     h.close()
 
 
-def _publish(out: ZenohOutputs, tick: int, terrain: int, manual: bool = False) -> None:
+def _publish(out: ZenohOutputs, tick: int, terrain: int, manual: bool = False, contact: bool = False) -> None:
     t_ns = time.monotonic_ns()
-    out.publish_mode(terrain, 0.75, tick=tick, t_ns=t_ns, model_version=4, manual_override=manual)
+    out.publish_mode(
+        terrain, 0.75, tick=tick, t_ns=t_ns, model_version=4, manual_override=manual, at_contact=contact
+    )
     probs = np.full(len(PAPER_TERRAINS), 0.05, dtype=np.float32)
     probs[terrain] = 0.7
     out.publish_probs(probs, tick=tick, t_ns=t_ns, model_version=4)
@@ -69,7 +71,7 @@ def test_snapshot_has_mode_probs_timeline_status_and_the_plot_follows_a_cursor(
         _publish(daemon, k, 2, manual=True)
         time.sleep(0.01)
     for k in range(10, 20):
-        _publish(daemon, k, 5)
+        _publish(daemon, k, 5, contact=k in (10, 15))
         time.sleep(0.01)
     status = P.build_status(
         tick=20,
@@ -93,6 +95,8 @@ def test_snapshot_has_mode_probs_timeline_status_and_the_plot_follows_a_cursor(
     segments = snap["timeline"]["modes"]
     assert [(s[2], s[3]) for s in segments] == [(2, True), (5, False)]  # a manual segment, then the policy's
     assert all(-60.0 <= s[0] <= s[1] <= 0.0 for s in segments)
+    switches = snap["timeline"]["switches"]  # one switch, at tick 10, at a foot contact
+    assert [s[1:] for s in switches] == [[10, 2, 5, True, False]] and -60.0 <= switches[0][0] <= 0.0
     assert snap["status"]["faults"] == ["CAN_BUS_OFF"] and snap["status"]["timing"]["misses"] == 2
 
     wait_until(lambda: hub.predictions_since(1, 0)[1] == 20, "all 20 predictions")

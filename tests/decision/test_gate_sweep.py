@@ -17,7 +17,7 @@ def test_candidates_cover_the_grid_and_skip_a_wait_that_does_not_act() -> None:
     keys = {(c.switch_ticks, c.at_contact, c.contact_wait_s) for c in got}
     assert len(got) == len(keys) == 2 * (1 + 2)
     assert all(c.manual_hold_s == gate_sweep.REFERENCE.manual_hold_s for c in got)
-    assert len(gate_sweep.candidates(gate_sweep.REFERENCE)) == 4 * 4 * 3 * (1 + 2)
+    assert len(gate_sweep.candidates(gate_sweep.REFERENCE)) == 4 * 4 * 3 * (1 + 2 * 2)
 
 
 def stream(seed: int = 0) -> dict[str, Any]:
