@@ -169,10 +169,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Runs firmware_sim on a python-can virtual bus, the daemon's real 33 Hz loop and a Zenoh "
         "subscriber (peers on 127.0.0.1, no multicast). The daemon starts from the shipped population model "
         "(trained on other simulated participants); live, the user's selections reach the daemon at first, "
-        "then they are withheld (four terrain changes from 75 s on) and the controller decides on its own; "
+        "then they are withheld (the last four terrain changes of a long enough run) and the controller decides "
+        "on its own; "
         "the live line shows each switch and whether it came at a foot contact.",
     )
-    p.add_argument("--seconds", type=float, default=75.0, help="how long to run (default 75)")
+    p.add_argument("--seconds", type=float, default=90.0, help="how long to run (default 90)")
     p.add_argument("--json", metavar="PATH", help="also write the summary as JSON to PATH")
     p.add_argument("--participant", type=int, default=0, help="simulated participant number (default 0)")
     p.add_argument(

@@ -24,15 +24,17 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import can
+import numpy as np
 import zenoh
 
 from exo_daemon.canbus.ingest import CanIngest
 from exo_daemon.config import Config, default_config
-from exo_daemon.evaluation.transitions import MIN_NEW_LABEL_S, stepless_indices, transition_metrics
+from exo_daemon.evaluation.transitions import scored_changes, stepless_indices, transition_metrics
 from exo_daemon.model import PAPER_MODEL, ModelError, check_init
 from exo_daemon.runtime import flushed_denormals
 from exo_daemon.zenoh_link import protocol as P
@@ -69,18 +71,24 @@ def demo_scenario(seconds: float, terrains: tuple[str, ...]) -> Scenario:
     )
 
 
-def demo_phases(seconds: float, config: Config, label_max_age_s: float) -> tuple[float, float]:
-    """``(labels_until_s, scored_from_s)`` of a demo of ``seconds``.
+def demo_phases(truth: Sequence[int], config: Config, label_max_age_s: float) -> tuple[float, float]:
+    """``(labels_until_s, scored_from_s)`` of a demo walking ``truth`` (the terrain per tick).
 
     The selections stop at ``labels_until_s``; the last one made then still holds the gate for
     ``decision.manual_hold_s`` and reaches the learner while at most ``label_max_age_s`` old, so scoring
-    starts one tick after both. The withheld part holds :data:`WITHHELD_CHANGES` changes (each new terrain
-    lasting at least :data:`~exo_daemon.evaluation.transitions.MIN_NEW_LABEL_S`) if that leaves at least
-    a third of the run labelled; otherwise the selections stop at two thirds.
+    starts one tick after both. The withheld part holds the last :data:`WITHHELD_CHANGES` scored changes
+    (:func:`~exo_daemon.evaluation.transitions.scored_changes`), scoring from a second before the first
+    of them, if that leaves at least a third of the run labelled; otherwise the selections stop at two
+    thirds.
     """
-    settle = max(config.decision.manual_hold_s, label_max_age_s) + 1.0 / config.loop.rate_hz
-    need = settle + WITHHELD_CHANGES * DEMO_SEGMENT_S + MIN_NEW_LABEL_S
-    until = seconds - need if seconds - need >= seconds / 3.0 else seconds * 2.0 / 3.0
+    rate = config.loop.rate_hz
+    seconds = len(truth) / rate
+    settle = max(config.decision.manual_hold_s, label_max_age_s) + 1.0 / rate
+    changes = scored_changes(np.asarray(truth, dtype=np.int64), rate)
+    until = seconds * 2.0 / 3.0
+    if len(changes) >= WITHHELD_CHANGES:
+        first = changes[-WITHHELD_CHANGES][0] / rate - 1.0 - settle
+        until = first if first >= seconds / 3.0 else until
     return until, until + settle
 
 
@@ -173,6 +181,12 @@ class SimRig:
         )
         self.daemon = Daemon(self.config, self.ingest, self.outputs, self.clock)
         holder["d"] = self.daemon
+
+    def premade_frames(self) -> list[Any]:
+        """The run's ``(tick, frames)`` made before it (``premade``): what the nodes will send."""
+        if not isinstance(self._session_frames, list):
+            raise ValueError("the frames are made as they are sent: SimRig(..., premade=True)")
+        return self._session_frames
 
     def _frames(self) -> Any:
         for tick, msgs in self._session_frames:
@@ -267,8 +281,9 @@ def run_demo(
     config = dataclasses.replace(base, policy=dataclasses.replace(base.policy, init=init))
     if init:
         check_init(init, config)  # the demo's bus is virtual: simulated models are allowed
-    rig = SimRig(seconds, participant, labels_until_s=math.inf, listen=listen, config=config)
-    train_until, scored_from = demo_phases(seconds, rig.config, rig.daemon.label_max_age_s)
+    rig = SimRig(seconds, participant, labels_until_s=math.inf, listen=listen, config=config, premade=True)
+    truth = [tick.terrain for tick, _ in rig.premade_frames()]
+    train_until, scored_from = demo_phases(truth, rig.config, rig.daemon.label_max_age_s)
     rig.labels_until_s = train_until
     print(watch_commands(rig.endpoint, rig.config.zenoh.prefix), flush=True)
     rig.daemon.restore()  # the shipped model first, so the warm-up personalizes it

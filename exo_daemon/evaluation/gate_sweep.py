@@ -147,15 +147,18 @@ def sweep(
     return rows
 
 
-def choose(rows: Sequence[dict[str, Any]]) -> int:
+def choose(rows: Sequence[dict[str, Any]], contact_only: bool = False) -> int:
     """The rule (docs/results/selection.md, "Gate"), on the means over the development folds: among the
     candidates whose share decided by the 2nd contact is not below the current gate's (row 0) and whose
     transitional accuracy is at most :data:`TRANSITION_TOLERANCE` below it, the fewest steady-state false
-    switches per minute; ties: the higher transitional accuracy, then the earlier candidate."""
+    switches per minute; ties: the higher transitional accuracy, then the earlier candidate.
+    ``contact_only``: among the candidates that switch at a foot contact (the deployed choice)."""
     ref = rows[0]["mean"]
     best, key = 0, (math.inf, 0.0)
     for i, row in enumerate(rows):
         m = row["mean"]
+        if contact_only and not row["params"].get("at_contact", False):
+            continue
         if m["by_second_contact"] < ref["by_second_contact"] - 1e-12:
             continue
         if m["transition_accuracy"] < ref["transition_accuracy"] - TRANSITION_TOLERANCE:
@@ -184,6 +187,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     s = sub.add_parser("sweep", help="replay every candidate gate on recorded streams")
     s.add_argument("streams", nargs="+")
     s.add_argument("--json", metavar="PATH", help="also write every row here")
+    s.add_argument("--markdown", metavar="PATH", help="also write the table of every row here")
     args = p.parse_args(argv)
     if args.cmd == "record":
         t0 = time.monotonic()
@@ -193,19 +197,43 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     streams = {Path(f).stem: _load(f) for f in args.streams}
     rows = sweep(streams, REFERENCE, GRID)
-    best = choose(rows)
+    best, anyhow = choose(rows, contact_only=True), choose(rows)
     for i, row in enumerate(rows):
-        print(_line(i, row, best))
+        print(_line(i, row, best, anyhow))
     if args.json:
-        Path(args.json).write_text(json.dumps({"rows": rows, "chosen": best}, indent=1, default=float))
+        text = json.dumps(
+            {"rows": rows, "chosen": best, "chosen_any_timing": anyhow}, indent=1, default=float
+        )
+        Path(args.json).write_text(text)
+    if args.markdown:
+        Path(args.markdown).write_text("\n".join(markdown_table(rows, best)) + "\n", encoding="utf-8")
     return 0
 
 
-def _line(i: int, row: dict[str, Any], best: int) -> str:
+def markdown_table(rows: Sequence[dict[str, Any]], best: int) -> list[str]:
+    """Every row's means over the folds as a table (docs/results/selection.md); row 0 the reference."""
+    keys = list(rows[0]["params"])
+    head = [*keys, "accuracy %", "steady %", "transitional %", "false sw./min steady", "near a change",
+            "by 2nd contact %", "latency s"]  # fmt: skip
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for i, row in enumerate(rows):
+        m = row["mean"]
+        cells = [str(v).lower() if isinstance(v, bool) else str(v) for v in row["params"].values()]
+        cells += [f"{100 * m['accuracy']:.1f}", f"{100 * m['steady_state_accuracy']:.1f}",
+                  f"{100 * m['transition_accuracy']:.1f}", f"{m['false_switches_per_min_steady']:.2f}",
+                  f"{m['false_switches_per_min_transition']:.2f}", f"{100 * m['by_second_contact']:.1f}",
+                  f"{m['latency_s_median']:.2f}"]  # fmt: skip
+        if i in (0, best):
+            cells = [f"**{c}**" for c in cells]
+        out.append("| " + " | ".join(cells) + " |")
+    return out
+
+
+def _line(i: int, row: dict[str, Any], best: int, anyhow: int) -> str:
     m = row["mean"]
     par = " ".join(f"{k}={v}" for k, v in row["params"].items())
     return (
-        f"{'*' if i == best else ' '}{i:3d} {par} | acc {100 * m['accuracy']:.1f} "
+        f"{'*' if i == best else '+' if i == anyhow else ' '}{i:3d} {par} | acc {100 * m['accuracy']:.1f} "
         f"steady {100 * m['steady_state_accuracy']:.1f} trans {100 * m['transition_accuracy']:.1f} "
         f"fs/min steady {m['false_switches_per_min_steady']:.2f} near {m['false_switches_per_min_transition']:.2f} "
         f"by2nd {100 * m['by_second_contact']:.1f} lat {m['latency_s_median']:.2f}"

@@ -11,7 +11,7 @@ import pytest
 from exo_daemon import cli
 from exo_daemon.bench import run_realtime
 from exo_daemon.config import default_config
-from exo_daemon.daemon.demo import DEMO_SEGMENT_S, WITHHELD_CHANGES, SimRig, demo_phases
+from exo_daemon.daemon.demo import WITHHELD_CHANGES, SimRig, demo_phases
 from exo_daemon.evaluation.transitions import scored_changes
 
 DEMO_KEYS = {"ticks", "deadline_misses", "accuracy", "mode_samples_received", "mode_switches", "faults"}
@@ -47,14 +47,14 @@ def test_demo_runs_the_loop_and_a_subscriber_receives_every_mode(
 def test_a_long_enough_demo_withholds_four_changes_scored_after_the_hold_and_the_label_age() -> None:
     config = default_config()
     rate = config.loop.rate_hz
-    until, start = demo_phases(75.0, config, 1.0)
+    # a walk with a new terrain every 9.5 s for 90 s: ten changes
+    truth = [int(k / rate // 9.5) % len(config.terrains) for k in range(round(90.0 * rate))]
+    until, start = demo_phases(truth, config, 1.0)
     assert start == pytest.approx(until + max(config.decision.manual_hold_s, 1.0) + 1.0 / rate)
-    # the truth the demo walks: a new terrain every DEMO_SEGMENT_S; scored ticks from ``start`` on
-    truth = [int(k / rate // DEMO_SEGMENT_S) % len(config.terrains) for k in range(round(75.0 * rate))]
     scored = truth[round(start * rate) :]
     assert len(scored_changes(scored, rate)) == WITHHELD_CHANGES
-    assert until >= 75.0 / 3.0
-    assert demo_phases(60.0, config, 1.0)[0] == 40.0  # too short: two thirds labelled, as before
+    assert until >= 90.0 / 3.0
+    assert demo_phases(truth[: round(40.0 * rate)], config, 1.0)[0] == pytest.approx(40.0 * 2.0 / 3.0)
 
 
 def test_realtime_run_measures_end_to_end_latency_at_a_subscriber_in_another_process() -> None:

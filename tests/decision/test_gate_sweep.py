@@ -47,9 +47,9 @@ def test_score_candidate_scores_the_replayed_gate() -> None:
     assert slow["transition_accuracy"] < got["transition_accuracy"]
 
 
-def row(fs: float, trans: float, by2: float) -> dict[str, Any]:
+def row(fs: float, trans: float, by2: float, contact: bool = False) -> dict[str, Any]:
     m = {"false_switches_per_min_steady": fs, "transition_accuracy": trans, "by_second_contact": by2}
-    return {"params": {}, "folds": {}, "mean": m}
+    return {"params": {"at_contact": contact}, "folds": {}, "mean": m}
 
 
 def test_choose_applies_the_rule() -> None:
@@ -62,6 +62,8 @@ def test_choose_applies_the_rule() -> None:
     ]
     assert gate_sweep.choose(rows) == 4
     assert gate_sweep.choose(rows[:3]) == 0  # nothing admissible beats the reference
+    timed = [*rows, row(0.9, 0.80, 0.70, contact=True), row(0.6, 0.80, 0.70, contact=True)]
+    assert gate_sweep.choose(timed) == 4 and gate_sweep.choose(timed, contact_only=True) == 6
 
 
 def test_sweep_puts_the_reference_first_and_averages_the_folds(tmp_path: Any) -> None:
@@ -72,5 +74,10 @@ def test_sweep_puts_the_reference_first_and_averages_the_folds(tmp_path: Any) ->
     assert np.isclose(rows[1]["mean"]["accuracy"], np.mean(acc))
     path = tmp_path / "a.npz"
     np.savez_compressed(path, **stream(0))
-    assert gate_sweep.main(["sweep", str(path), "--json", str(tmp_path / "rows.json")]) == 0
+    md = tmp_path / "rows.md"
+    assert (
+        gate_sweep.main(["sweep", str(path), "--json", str(tmp_path / "rows.json"), "--markdown", str(md)])
+        == 0
+    )
     assert (tmp_path / "rows.json").exists()
+    assert len(md.read_text().splitlines()) == 2 + 1 + len(gate_sweep.candidates(gate_sweep.REFERENCE))
