@@ -40,6 +40,8 @@ from exo_daemon.runtime import flushed_denormals
 from exo_daemon.zenoh_link import protocol as P
 from exo_daemon.zenoh_link.publisher import ZenohOutputs
 from exo_daemon.zenoh_link.session import loopback_endpoint, open_session
+from firmware_sim.gait import simulate
+from firmware_sim.participant import participant as sim_participant
 from firmware_sim.scenario import Scenario, Segment
 from firmware_sim.sender import send_ticks
 from firmware_sim.session import sim_session
@@ -161,7 +163,9 @@ class SimRig:
         self.clock = RealClock(self.config.loop.spin_s)
         self._stop = threading.Event()
         self._t_start = 0.0
-        scenario = demo_scenario(seconds, self.config.terrains)
+        # longer than the run: the simulator's walk falls short of its segments' nominal durations
+        scenario = demo_scenario(seconds + 2 * DEMO_SEGMENT_S, self.config.terrains)
+        self.scenario, self.participant = scenario, participant
         self.session = open_session(self.config.zenoh)  # first: a bad endpoint leaves nothing open
         frames = sim_session(
             scenario, participant, faults=faults, labels="always", config=self.config, t0=time.time()
@@ -182,11 +186,16 @@ class SimRig:
         self.daemon = Daemon(self.config, self.ingest, self.outputs, self.clock)
         holder["d"] = self.daemon
 
-    def premade_frames(self) -> list[Any]:
-        """The run's ``(tick, frames)`` made before it (``premade``): what the nodes will send."""
-        if not isinstance(self._session_frames, list):
-            raise ValueError("the frames are made as they are sent: SimRig(..., premade=True)")
-        return self._session_frames
+    def truth_timeline(self) -> list[int]:
+        """The terrain of each tick the nodes will send: the same walk, simulated alone (no frames)."""
+        ticks = simulate(
+            self.scenario,
+            sim_participant(self.participant),
+            self.config.terrains,
+            self.config.loop.rate_hz,
+            0,
+        )
+        return [t.terrain for t in ticks]
 
     def _frames(self) -> Any:
         for tick, msgs in self._session_frames:
@@ -281,9 +290,9 @@ def run_demo(
     config = dataclasses.replace(base, policy=dataclasses.replace(base.policy, init=init))
     if init:
         check_init(init, config)  # the demo's bus is virtual: simulated models are allowed
-    rig = SimRig(seconds, participant, labels_until_s=math.inf, listen=listen, config=config, premade=True)
-    truth = [tick.terrain for tick, _ in rig.premade_frames()]
-    train_until, scored_from = demo_phases(truth, rig.config, rig.daemon.label_max_age_s)
+    rig = SimRig(seconds, participant, labels_until_s=math.inf, listen=listen, config=config)
+    walk = rig.truth_timeline()[: round(seconds * rig.config.loop.rate_hz)]
+    train_until, scored_from = demo_phases(walk, rig.config, rig.daemon.label_max_age_s)
     rig.labels_until_s = train_until
     print(watch_commands(rig.endpoint, rig.config.zenoh.prefix), flush=True)
     rig.daemon.restore()  # the shipped model first, so the warm-up personalizes it
