@@ -1,4 +1,4 @@
-"""The results pages, written from the committed ``report.json`` and ``bench.json`` files (``exo-daemon report``).
+"""The results pages, written from the committed ``report.json``, ``bench.json`` and ``demo.json`` files (``exo-daemon report``).
 
 - Every run folder's ``report.md`` is re-rendered from its ``report.json`` by the renderer its protocol
   writes (prequential: :func:`.report.render_markdown`, with the figures the folder holds; held-out:
@@ -31,6 +31,11 @@ BLOCK = re.compile(r"(<!-- generated: ([\w-]+) -->\n)(.*?)(<!-- /generated -->)"
 
 class PageError(ValueError):
     """A results folder or page the generator cannot use; the message names it."""
+
+
+#: The results folder's other JSON files, by name (``NAME.json``): the bench's and the demo's.
+JSON_FILES = ("bench", "demo")
+Files = dict[str, dict[str, Any] | None]
 
 
 @dataclass(frozen=True)
@@ -155,7 +160,7 @@ def _rows(run: Run) -> dict[str, str]:
     return out
 
 
-def accuracy_block(runs: Sequence[Run], bench: dict[str, Any] | None) -> list[str]:
+def accuracy_block(runs: Sequence[Run], files: Files) -> list[str]:
     """One table: every net and baseline (rows) in every run (columns)."""
     cells = {run.path: _rows(run) for run in runs}
     names: list[str] = []
@@ -175,7 +180,7 @@ def _wall(meta: Mapping[str, Any]) -> str:
     return f"{wall:.0f} s" + (f", {jobs} worker{'s' if jobs != 1 else ''}" if jobs else "")
 
 
-def runs_block(runs: Sequence[Run], bench: dict[str, Any] | None) -> list[str]:
+def runs_block(runs: Sequence[Run], files: Files) -> list[str]:
     """Each run: participants, seeds, nets, code, run time and figures."""
     rows = []
     for run in runs:
@@ -198,7 +203,7 @@ README_FIELDS = (
 )
 
 
-def heldout_block(runs: Sequence[Run], bench: dict[str, Any] | None) -> list[str]:
+def heldout_block(runs: Sequence[Run], files: Files) -> list[str]:
     """The README's table: the lopo runs side by side, nets then baselines (% of ticks)."""
     lopo = [r for r in runs if r.protocol == "lopo"]
     header, names = ["row"], []
@@ -244,8 +249,9 @@ BENCH_INFO = (
 )  # fmt: skip
 
 
-def bench_block(runs: Sequence[Run], bench: dict[str, Any] | None) -> list[str]:
+def bench_block(runs: Sequence[Run], files: Files) -> list[str]:
     """The bench's own ``targets`` (figure, measured, target, pass), then figures for information."""
+    bench = files.get("bench")
     if bench is None:
         return ["No `bench.json` in the results folder."]
     verdict = {True: "pass", False: "**FAIL**", None: "not run"}
@@ -265,44 +271,69 @@ def bench_block(runs: Sequence[Run], bench: dict[str, Any] | None) -> list[str]:
     return lines + table(["figure", "measured", "target", "pass"], rows)
 
 
-def bench_all_block(runs: Sequence[Run], bench: dict[str, Any] | None) -> list[str]:
+def bench_all_block(runs: Sequence[Run], files: Files) -> list[str]:
     """Every key of ``bench.json``, as it holds it."""
+    bench = files.get("bench")
     if bench is None:
         return ["No `bench.json` in the results folder."]
     return table(["key", "value"], [[f"`{k}`", _value(v)] for k, v in leaves(bench)])
 
 
-BLOCKS: dict[str, Callable[[Sequence[Run], dict[str, Any] | None], list[str]]] = {
+def demo_block(runs: Sequence[Run], files: Files) -> list[str]:
+    """The documented demo run (``exo-daemon demo --json docs/results/demo.json``), while withheld."""
+    demo = files.get("demo")
+    if demo is None:
+        return ["No `demo.json` in the results folder."]
+    wh = demo.get("withheld", {})
+    rows = [
+        ["published mode right (the gate, %)", pct(demo.get("accuracy"))],
+        ["the int8 net's raw votes right (%)", pct(demo.get("policy_accuracy_withheld"))],
+        ["the scored window's majority share (a constant answer, %)", pct(wh.get("majority_share"))],
+        ["terrain changes scored / ticks", f"{_value(wh.get('changes'))} / {_value(wh.get('ticks'))}"],
+        ["median transition latency (s)", _value(demo.get("transition_latency_s_median"))],
+        ["changes decided by the 2nd foot contact (%)", pct(wh.get("by_second_contact"))],
+        ["false switches per minute, steady / within 1 s of a change",
+         f"{_value(wh.get('false_switches_per_min_steady'))} / {_value(wh.get('false_switches_per_min_transition'))}"],
+        ["switches at a foot contact / all", f"{_value(wh.get('switches_at_contact'))} / {_value(wh.get('switches'))}"],
+        ["deadline misses / ticks", f"{_value(demo.get('deadline_misses'))} / {_value(demo.get('ticks'))}"],
+    ]  # fmt: skip
+    return table(["while the user's selections are withheld", "figure"], rows)
+
+
+BLOCKS: dict[str, Callable[[Sequence[Run], Files], list[str]]] = {
     "accuracy": accuracy_block,
     "runs": runs_block,
     "heldout": heldout_block,
     "bench": bench_block,
     "bench-all": bench_all_block,
+    "demo": demo_block,
 }
 
 
-def fill(text: str, runs: Sequence[Run], bench: dict[str, Any] | None, page: str = "page") -> str:
+def fill(text: str, runs: Sequence[Run], files: Files, page: str = "page") -> str:
     """``text`` with every generated block replaced; refuses a block name not in :data:`BLOCKS`."""
 
     def one(m: re.Match[str]) -> str:
         name = m.group(2)
         if name not in BLOCKS:
             raise PageError(f"{page}: unknown generated block {name!r} (known: {', '.join(BLOCKS)})")
-        return m.group(1) + "\n".join(BLOCKS[name](runs, bench)) + "\n" + m.group(4)
+        return m.group(1) + "\n".join(BLOCKS[name](runs, files)) + "\n" + m.group(4)
 
     return BLOCK.sub(one, text)
 
 
 def generate(root: Path, pages: Sequence[Path] = ()) -> dict[Path, str]:
     """What the results folder ``root`` and ``pages`` (besides ``root/README.md``) should hold: path → text.
-    Reads ``root/bench.json`` when present."""
+    Reads ``root/NAME.json`` for each of :data:`JSON_FILES` present."""
     if not root.is_dir():
         raise PageError(f"{root} is not a folder")
-    bench_path = root / "bench.json"
-    try:
-        bench = json.loads(bench_path.read_text(encoding="utf-8")) if bench_path.is_file() else None
-    except (OSError, ValueError) as err:
-        raise PageError(f"cannot read {bench_path}: {err}") from err
+    files: Files = {}
+    for name in JSON_FILES:
+        path = root / f"{name}.json"
+        try:
+            files[name] = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else None
+        except (OSError, ValueError) as err:
+            raise PageError(f"cannot read {path}: {err}") from err
     runs = read_runs(root)
     out: dict[Path, str] = {}
     for run in runs:
@@ -317,7 +348,7 @@ def generate(root: Path, pages: Sequence[Path] = ()) -> dict[Path, str]:
             text = page.read_text(encoding="utf-8")
         except OSError as err:
             raise PageError(f"cannot read {page}: {err}") from err
-        out[page] = fill(text, runs, bench, str(page))
+        out[page] = fill(text, runs, files, str(page))
     return out
 
 

@@ -6,70 +6,80 @@ import dataclasses
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from exo_daemon import cli
 from exo_daemon.bench import run_realtime
 from exo_daemon.config import default_config
-from exo_daemon.daemon.demo import SimRig, demo_scenario
+from exo_daemon.daemon.demo import WITHHELD_CHANGES, SimRig, demo_phases
+from exo_daemon.evaluation.transitions import scored_changes
 
 DEMO_KEYS = {"ticks", "deadline_misses", "accuracy", "mode_samples_received", "mode_switches", "faults"}
+#: The demo's documented run (README, generated from this file by ``exo-daemon report``).
+DOCUMENTED = Path(__file__).resolve().parents[2] / "docs" / "results" / "demo.json"
+# Tolerances around the documented figures, for the same run (default seconds and warm-up, participant
+# 0): on an idle host two runs give the same figures; a few late ticks on a busy host move a few of the
+# ~1000 scored decisions, so ±4 points (about 40 ticks). A busy host only lowers them: the int8 votes
+# may fall 8 points (86.2 % against 92.0 % measured under load average 6-11), and where the loop missed
+# deadlines long enough to raise DEADLINE_MISSES the gate holds the safe mode, as designed, so the gate
+# is held to its figure only when no such fault came. Both must beat the scored window's majority share
+# (a constant answer's best) by a margin: the votes by 25 points, the gate by 10.
+TOLERANCE, LOAD_LOSS, VOTES_MARGIN, GATE_MARGIN = 0.04, 0.08, 0.25, 0.10
 
 
-# The README's run (60 s live, the default 180 s warm-up, participant 0) and its figures while the user's
-# selections are withheld (the last 20 s): the published mode (the gate) right 89.3 %, the int8 net's
-# raw votes 92.0 %, on an idle host, reproducibly (two runs gave the same). ±4 points around them (26 of
-# the ~660 withheld ticks): a few late ticks move a few decisions. A busy host costs more, and only
-# lowers them: on this 2-core host shared with other runs (load average 6-11) four runs gave the votes
-# 86.2, 90.7, 90.8 % and, where the loop missed deadlines long enough to raise DEADLINE_MISSES (the
-# gate then holds the safe mode, as designed), the gate 77.1 and 88.0 %. So the votes may fall 8 points
-# below their figure, and the gate is held to its figure and to 10 points over the withheld window's
-# majority share (a constant answer's best, 56.5 % here) only when no such fault came; the votes beat
-# that share by 25 points always.
-DEMO_SECONDS = 60.0
-DOCUMENTED_GATE, DOCUMENTED_VOTES, TOLERANCE, LOAD_LOSS = 0.893, 0.920, 0.04, 0.08
-GATE_MARGIN, VOTES_MARGIN = 0.10, 0.25
-
-
-def _withheld_majority_share(seconds: float) -> float:
-    """The commonest terrain's share of the demo's last third: the simulated walk, as the rig runs it."""
-    from firmware_sim.gait import simulate
-    from firmware_sim.participant import participant
-
-    config = default_config()
-    rate, terrains = config.loop.rate_hz, config.terrains
-    walk = simulate(demo_scenario(seconds, terrains), participant(0), terrains, rate)
-    labels = np.array([tick.terrain for _, tick in zip(range(round(seconds * rate)), walk, strict=False)])
-    withheld = labels[round(seconds * 2 / 3 * rate) :]
-    return float(np.bincount(withheld).max() / withheld.size)
-
-
-def test_demo_runs_the_loop_a_subscriber_receives_every_mode_and_it_reaches_its_figures(
+def test_demo_runs_the_loop_and_a_subscriber_receives_every_mode(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "demo.json"
-    assert cli.main(["demo", "--seconds", str(DEMO_SECONDS), "--json", str(out)]) == 0
+    assert cli.main(["demo", "--seconds", "9", "--warmup-seconds", "30", "--json", str(out)]) == 0
     s = json.loads(out.read_text(encoding="utf-8"))
     assert set(s) >= DEMO_KEYS
     assert s["restore"] == "initial_model" and s["init"] == "packaged:paper_synthetic"
-    w = s["warmup"]  # 180 simulated seconds learned in lockstep before the live run, on top of the model
+    w = s["warmup"]  # 30 simulated seconds learned in lockstep before the live run, on top of the model
     assert w["learner_updates_before"] > 1000  # the shipped model's optimizer steps
-    assert w["ticks"] == 5940 and 5940 - 32 <= w["learner_updates"] <= 5940
+    assert w["ticks"] == 990 and 990 - 32 <= w["learner_updates"] <= 990
+    assert 0.0 <= w["prequential_accuracy"] <= 1.0
     assert s["learner_updates"] > w["learner_updates_before"] + w["learner_updates"] + 100  # and live
-    assert 1700 <= s["ticks"] <= 2000  # 60 s at 33 Hz; a busy host skips a few periods
+    assert 0.0 <= s["policy_accuracy_withheld"] <= 1.0
+    assert 250 <= s["ticks"] <= 320  # 9 s at 33 Hz
     # a sample published every tick; the subscriber may connect a tick late, never lose one after
     assert s["ticks"] - 3 <= s["mode_samples_received"] <= s["ticks"]
+    assert 0.0 <= s["accuracy"] <= 1.0
     assert s["model_version"] > 0  # the int8 net was rebuilt and swapped while it learned
-    majority = _withheld_majority_share(DEMO_SECONDS)
-    votes = s["policy_accuracy_withheld"]
-    assert votes >= majority + VOTES_MARGIN, (votes, majority)
-    assert DOCUMENTED_VOTES - LOAD_LOSS <= votes <= DOCUMENTED_VOTES + TOLERANCE, (votes, s["timing"])
-    if "DEADLINE_MISSES" not in s["faults"]:
-        assert s["accuracy"] >= majority + GATE_MARGIN, (s["accuracy"], majority)
-        assert s["accuracy"] == pytest.approx(DOCUMENTED_GATE, abs=TOLERANCE), s["timing"]
     printed = capsys.readouterr().out
     assert "warm-up:" in printed and "truth" in printed and "summary:" in printed
+    wh = s["withheld"]  # 9 s is too short for four changes: the selections stop at two thirds
+    assert wh["labels_until_s"] == 6.0 and wh["scored_from_s"] > 6.0 + 2.5
+    assert wh["changes"] == 0 and wh["ticks"] < 33 and 0 <= wh["switches_at_contact"] <= wh["switches"]
+    assert "false switches per minute" in printed and "second foot contact" in printed
+
+
+def test_the_documented_demo_run_reaches_its_figures(tmp_path: Path) -> None:
+    doc = json.loads(DOCUMENTED.read_text(encoding="utf-8"))
+    out = tmp_path / "demo.json"
+    assert cli.main(["demo", "--json", str(out)]) == 0
+    s = json.loads(out.read_text(encoding="utf-8"))
+    wh, majority = s["withheld"], s["withheld"]["majority_share"]
+    assert wh["changes"] >= 4 and wh["ticks"] > 600  # the withheld part holds four changes
+    votes = s["policy_accuracy_withheld"]
+    assert votes >= majority + VOTES_MARGIN, (votes, majority)
+    assert doc["policy_accuracy_withheld"] - LOAD_LOSS <= votes <= doc["policy_accuracy_withheld"] + TOLERANCE
+    if "DEADLINE_MISSES" not in s["faults"]:
+        assert s["accuracy"] >= majority + GATE_MARGIN, (s["accuracy"], majority)
+        assert s["accuracy"] == pytest.approx(doc["accuracy"], abs=TOLERANCE), s["timing"]
+
+
+def test_a_long_enough_demo_withholds_four_changes_scored_after_the_hold_and_the_label_age() -> None:
+    config = default_config()
+    rate = config.loop.rate_hz
+    # a walk with a new terrain every 9.5 s for 90 s: ten changes
+    truth = [int(k / rate // 9.5) % len(config.terrains) for k in range(round(90.0 * rate))]
+    until, start = demo_phases(truth, config, 1.0)
+    assert start == pytest.approx(until + max(config.decision.manual_hold_s, 1.0) + 1.0 / rate)
+    scored = truth[round(start * rate) :]
+    assert len(scored_changes(scored, rate)) == WITHHELD_CHANGES
+    assert until >= 90.0 / 3.0
+    assert demo_phases(truth[: round(40.0 * rate)], config, 1.0)[0] == pytest.approx(40.0 * 2.0 / 3.0)
 
 
 def test_realtime_run_measures_end_to_end_latency_at_a_subscriber_in_another_process() -> None:

@@ -98,7 +98,7 @@ def test_bench_targets_and_keys_are_read_as_they_come(tmp_path: Path) -> None:
     assert "| e2e | – | ≤ 2.00 ms | not run |" in text
     assert "| SKC / GVF update / one int8 net / float net (p50, µs) | 61.5 / – / – / – |  |  |" in text
     assert "throughput" not in text  # a row whose keys are all absent is left out
-    full = "\n".join(pages.bench_all_block([], bench))
+    full = "\n".join(pages.bench_all_block([], {"bench": bench}))
     assert "| `new_key.nested` | [1, 2] |" in full and "| `realtime.idle.ticks` | 3961 |" in full
 
 
@@ -115,7 +115,7 @@ def test_accuracy_table_takes_new_and_missing_keys(tmp_path: Path) -> None:
     assert "No `bench.json`" in text
     nulled = json.loads(json.dumps(report))
     nulled["baselines"]["lda"]["accuracy"]["mean"] = None  # null, as NaN is written
-    lopo = "\n".join(pages.heldout_block([pages.Run("hugadb/lopo", nulled)], None))
+    lopo = "\n".join(pages.heldout_block([pages.Run("hugadb/lopo", nulled)], {}))
     assert "| baseline: lda | – | 74.5 |" in lopo and "| input_gvf | 79.6 ± 7.3 | 63.2 | – |" in lopo
     assert "| input_gvf | 79.6 ± 7.3 | 63.2 ± 8.3 | — |" in out[root / "hugadb" / "lopo" / "report.md"]
     del report["nets"]["input_gvf"]["heldout"]["accuracy"]  # one the run's renderer needs
