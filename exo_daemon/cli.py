@@ -64,7 +64,7 @@ def _check_config(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from exo_daemon.daemon.run import run_service
 
-    return run_service(args.config, init=args.init)
+    return run_service(args.config, init=args.init, record=args.record)
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -79,6 +79,7 @@ def _demo(args: argparse.Namespace) -> int:
             warmup_s=args.warmup_seconds,
             init=args.init,
             listen=args.listen,
+            record=args.record,
         )
     except ZenohLinkError as err:  # e.g. --listen on a port in use
         print(f"exo-daemon demo: {err}", file=sys.stderr)
@@ -146,6 +147,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="MODEL",
         help="start from this model when no checkpoint exists (overrides policy.init)",
     )
+    p.add_argument(
+        "--record",
+        metavar="DIR",
+        help="record the session into DIR as MCAP: every CAN frame and every tick (docs/recording.md)",
+    )
     p.set_defaults(func=_run)
 
     p = sub.add_parser(
@@ -176,6 +182,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--listen",
         metavar="ENDPOINT",
         help="the daemon's Zenoh endpoint, e.g. tcp/127.0.0.1:7447 (default: a free loopback port; printed)",
+    )
+    p.add_argument(
+        "--record",
+        metavar="DIR",
+        help="record the session into DIR as MCAP: every CAN frame and every tick (docs/recording.md)",
     )
     p.set_defaults(func=_demo)
 

@@ -243,6 +243,7 @@ class CanIngest:
         self.reopens = 0
         self.open_error = ""  # why the bus is not open (empty once it is)
         self._link = cfg.channel if cfg.interface == "socketcan" and bus_factory is None else None
+        self.tap: Callable[[can.Message], None] | None = None  # sees every frame taken in (the recorder)
         self._open()
 
     def link_problem(self) -> str:
@@ -330,9 +331,12 @@ class CanIngest:
         rx = self.rx
         for _ in range(self.queue_size):
             try:
-                self.core.feed(rx.queue.get_nowait())
+                msg = rx.queue.get_nowait()
             except queue.Empty:
                 break
+            self.core.feed(msg)
+            if self.tap is not None:
+                self.tap(msg)
 
     def snapshot(self, t: float | None = None) -> SampleSet:
         """Drain what arrived (at most one queue's worth), then the state at ``t`` (default: now)."""

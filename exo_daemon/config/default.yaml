@@ -76,6 +76,13 @@ checkpoint:
   directory: ""           # empty: $STATE_DIRECTORY (systemd StateDirectory=exo-daemon)
   keep: 2                 # newest files kept (>= 2, so a corrupted latest falls back)
   interval_s: 60.0
+recording:                # the session recorder, MCAP (docs/recording.md); --record DIR turns it on
+  enabled: false
+  directory: ""           # empty: $STATE_DIRECTORY/recordings
+  queue_size: 256         # ticks waiting for the writer thread; when full, ticks are dropped and counted
+  rotate_mb: 256.0        # a new file past this size
+  rotate_s: 3600.0        # or past this age
+  quota_mb: 4096.0        # the oldest files are removed while the directory holds more
 can:
   interface: virtual
   channel: exo

@@ -187,6 +187,25 @@ class CheckpointConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class RecordingConfig:
+    """The session recorder (docs/recording.md): MCAP files written off the loop thread, rotated by size
+    and time, the oldest removed above the quota. ``directory`` empty: ``$STATE_DIRECTORY/recordings``."""
+
+    enabled: bool = False
+    directory: str = ""
+    queue_size: int = field(default=256, metadata={"range": (1, 100_000)})  # ticks waiting for the writer
+    rotate_mb: float = field(default=256.0, metadata={"range": (0.01, None)})  # a new file past this size
+    rotate_s: float = field(default=3600.0, metadata={"range": (1.0, None)})  # or past this age
+    quota_mb: float = field(default=4096.0, metadata={"range": (0.01, None)})  # oldest files removed above
+
+    def __post_init__(self) -> None:
+        if self.quota_mb < self.rotate_mb:
+            raise ConfigError(
+                "quota_mb", f"must be at least rotate_mb ({self.rotate_mb}); got {self.quota_mb}"
+            )
+
+
+@dataclass(frozen=True, slots=True)
 class CANConfig:
     """Any python-can interface; the DBC file is the contract with the sensor firmware."""
 
@@ -407,6 +426,7 @@ class Config:
     can: CANConfig = field(default_factory=CANConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
     decision: DecisionConfig = field(default_factory=DecisionConfig)
     training: TrainingConfig = field(default_factory=TrainingConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)

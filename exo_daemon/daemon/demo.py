@@ -228,9 +228,11 @@ def run_demo(
     warmup_s: float = 180.0,
     listen: str | None = None,
     init: str = DEMO_MODEL,
+    record: str | None = None,
 ) -> dict[str, Any]:
     """Start from ``init`` (empty: untrained), warm up (``warmup_s`` simulated seconds in lockstep),
-    then run the demo for ``seconds`` of real time; prints live lines and returns the summary."""
+    then run the demo for ``seconds`` of real time; prints live lines and returns the summary.
+    ``record``: a directory to record the live run into (docs/recording.md)."""
     train_until = seconds * 2.0 / 3.0
     base = default_config()
     config = dataclasses.replace(base, policy=dataclasses.replace(base.policy, init=init))
@@ -238,6 +240,12 @@ def run_demo(
     print(watch_commands(rig.endpoint, rig.config.zenoh.prefix), flush=True)
     rig.daemon.restore()  # the shipped model first, so the warm-up personalizes it
     warm = warm_up(rig, warmup_s, participant)
+    recorder = None
+    if record is not None:
+        from exo_daemon.recording.recorder import record_daemon
+
+        start = rig.daemon.restore_status + (f" + {warmup_s:g} s warm-up" if warm["ticks"] else "")
+        recorder = record_daemon(rig.daemon, rig.ingest, record, start=start, participant=str(participant))
     terrains = rig.config.terrains
     subscriber = _ModeSubscriber(rig.endpoint, rig.config.zenoh.prefix, len(terrains))
     time.sleep(0.5)  # let the subscriber's session connect
@@ -301,6 +309,10 @@ def run_demo(
     }
     subscriber.close()
     rig.close()
+    if recorder is not None:
+        files = [str(p) for p in recorder.files]
+        summary["recording"] = {**recorder.status(), "files": files}
+        print(f"recorded {recorder.ticks} ticks ({recorder.dropped} dropped) into {', '.join(files)}")
     print(_format_summary(summary))
     if json_path:
         Path(json_path).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")

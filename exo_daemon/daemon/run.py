@@ -65,10 +65,12 @@ def wait_for_bus(
 
 
 @flushed_denormals()
-def run_service(config_path: str, init: str | None = None) -> int:
+def run_service(config_path: str, init: str | None = None, record: str | None = None) -> int:
     """Run until SIGTERM/SIGINT. Exit codes: 0 clean stop, 2 bad config, 3 Zenoh could not start.
 
     ``init`` (``--init``) overrides ``policy.init``: the model to start from without a checkpoint.
+    ``record`` (``--record DIR``) records the session there, as ``recording.enabled`` does into
+    ``recording.directory`` (docs/recording.md).
     """
     config = _load(config_path)
     if config is None:
@@ -103,6 +105,10 @@ def run_service(config_path: str, init: str | None = None) -> int:
         outputs.close()
         session.close()
         return 0
+    if record is not None or config.recording.enabled:
+        from exo_daemon.recording.recorder import record_daemon
+
+        record_daemon(daemon, ingest, record, start=daemon.restore_status)
     log.info(
         "running at %.1f Hz; checkpoints in %s (restore: %s)",
         config.loop.rate_hz,

@@ -17,7 +17,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,6 +34,9 @@ from .checkpoint import CheckpointError, CheckpointStore
 from .clock import Clock
 from .loop import FixedRateLoop, StopFlag
 from .sdnotify import Notifier, Watchdog, watchdog_interval
+
+if TYPE_CHECKING:
+    from exo_daemon.recording.recorder import SessionRecorder
 
 log = logging.getLogger(__name__)
 
@@ -176,6 +179,7 @@ class Daemon:
         self._last_ckpt_t = -math.inf
         self._zenoh_label: tuple[int, float] | None = None
         self._model_digest = model_digest(config)
+        self.recorder: SessionRecorder | None = None  # docs/recording.md: set by record_daemon()
 
     # --- start-up ------------------------------------------------------------------------------------
 
@@ -301,7 +305,13 @@ class Daemon:
             c.faults_seen[f] = c.faults_seen.get(f, 0) + 1
         self.last_decision, self.last_result, self.last_sample = d, result, s
         self._learn_gvfs(result)
+        skipped = c.learn_skipped
         self._learn(s, result)
+        if self.recorder is not None:
+            p = self.pipeline
+            self.recorder.tick(t, s, result, d, model_version=p.model_version(), learner_updates=p.learner_updates(),
+                               misses=self.loop.stats.misses, misses_in_row=self.misses_in_row,
+                               learn_skipped=c.learn_skipped > skipped)  # fmt: skip
         self._maybe_checkpoint(t)
         self._maybe_status(t)
         self.watchdog.tick(healthy=result is not None and "DEADLINE_MISSES" not in d.faults)
@@ -419,6 +429,7 @@ class Daemon:
                 "last_error": self.writer.last_error if self.writer else "",
             },
             "tick_errors": c.tick_errors,
+            "recording": self.recorder.status() if self.recorder is not None else None,
         }
 
     def _maybe_status(self, t: float) -> None:
@@ -485,8 +496,10 @@ class Daemon:
                 log.exception("cache warm-up failed before a tick: %s", err)
 
     def close(self) -> None:
-        """STOPPING, final checkpoint, then release the bus."""
+        """STOPPING, final checkpoint, then release the bus (and finish the recording)."""
         self.notifier.stopping()
+        if self.recorder is not None:
+            self.recorder.close()
         if self.writer is not None:
             self.writer.save_now(self.pipeline.state_arrays(), self.checkpoint_meta())
             self.writer.close()

@@ -1,0 +1,373 @@
+"""The session recorder: every CAN frame and every tick's result into MCAP files (docs/recording.md).
+
+The loop thread only collects: :meth:`SessionRecorder.frame` appends a received frame to the tick's list,
+:meth:`SessionRecorder.tick` packs the tick (references and small copies) and offers it to a bounded
+queue. When the queue is full the tick and its frames are dropped and counted (``status()["dropped"]``,
+a log line at most every ``DROP_LOG_S``); the loop never waits. A writer thread encodes (JSON,
+:mod:`.schemas`) and writes. Chunks are small (``CHUNK_BYTES``) and handed to the OS as soon as they are
+complete, so a killed process leaves a file readable up to its last completed chunk
+(:func:`.reader.read_messages`). A file is closed and a new one opened past ``rotate_mb`` or
+``rotate_s``; then the oldest files are removed while the directory holds more than ``quota_mb``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import os
+import queue
+import threading
+import time
+from pathlib import Path
+from typing import IO, Any
+
+import can
+import numpy as np
+from mcap.writer import CompressionType, Writer
+from numpy.typing import NDArray
+
+from exo_daemon.config import Config, digest, to_mapping
+from exo_daemon.config.schema import RecordingConfig
+from exo_daemon.decision.decider import Decision
+from exo_daemon.pipeline import TickResult
+from exo_daemon.sample_set import SampleSet
+
+from . import schemas as S
+
+log = logging.getLogger(__name__)
+
+CHUNK_BYTES = 32 * 1024  # about a second of the paper montage's session: little is lost to a kill
+DROP_LOG_S = 10.0
+SUFFIX = ".mcap"
+PROFILE = "exo-daemon"
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class TickRecord:
+    """What the loop hands over for one tick (its arrays are the tick's own, never reused)."""
+
+    t: float
+    done_t: float
+    sample: SampleSet
+    state: NDArray[np.float64] | None
+    predictions: NDArray[np.float64] | None
+    probs: NDArray[np.float32] | None
+    decision: Decision
+    model_version: int
+    learner_updates: int
+    misses: int
+    misses_in_row: int
+    learn_skipped: bool
+    frames: tuple[can.Message, ...]
+
+
+def session_metadata(
+    config: Config, model_digest: str, extra: dict[str, str] | None = None
+) -> dict[str, str]:
+    """The file's ``exo-daemon`` metadata record: digests, the config itself (JSON) and the model."""
+    return {
+        "config_digest": digest(config),
+        "model_digest": model_digest,
+        "config": json.dumps(to_mapping(config), sort_keys=True),
+        "init": config.policy.init,
+        "montage": config.montage.name,
+        **(extra or {}),
+    }
+
+
+def recording_directory(config: Config) -> Path:
+    """``recording.directory``, else ``$STATE_DIRECTORY/recordings``, else ``./recordings``."""
+    if config.recording.directory:
+        return Path(config.recording.directory)
+    env = os.environ.get("STATE_DIRECTORY", "").split(":")[0]
+    return Path(env) / "recordings" if env else Path("recordings")
+
+
+class _File:
+    """One open MCAP file with the session's schemas, channels and metadata."""
+
+    def __init__(self, path: Path, metadata: dict[str, str]) -> None:
+        self.path = path
+        self.stream: IO[bytes] = open(path, "xb")  # noqa: SIM115 - closed by close()
+        self.writer = Writer(self.stream, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
+        self.writer.start(profile=PROFILE, library="exo-daemon")
+        self.channels: dict[str, int] = {}
+        for topic in S.SCHEMAS:
+            sid = self.writer.register_schema(S.SCHEMAS[topic]["title"], "jsonschema", S.schema_bytes(topic))
+            self.channels[topic] = self.writer.register_channel(topic, "json", sid)
+        self.writer.add_metadata(PROFILE, metadata)
+        self.opened = time.monotonic()
+        self.stream.flush()
+
+    def add(self, topic: str, t_ns: int, record: dict[str, Any]) -> None:
+        data = json.dumps(record, separators=(",", ":"), allow_nan=False).encode()
+        self.writer.add_message(self.channels[topic], log_time=t_ns, data=data, publish_time=t_ns)
+
+    def size(self) -> int:
+        return self.stream.tell()
+
+    def close(self) -> None:
+        self.writer.finish()
+        self.stream.flush()
+        os.fsync(self.stream.fileno())
+        self.stream.close()
+
+
+class SessionRecorder:
+    """Records one session into ``directory`` (see the module docstring); :meth:`close` finishes it."""
+
+    def __init__(
+        self,
+        config: Config,
+        directory: str | Path,
+        metadata: dict[str, str],
+        rec: RecordingConfig | None = None,
+    ) -> None:
+        self.rec = rec or config.recording
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.names = config.montage.names
+        self.terrains = config.terrains
+        self.metadata = metadata
+        self.session = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+        self.offset_ns = time.time_ns() - time.monotonic_ns()  # log times on the wall clock (Foxglove)
+        self.ticks = 0  # written
+        self.dropped = 0
+        self.frames_written = 0
+        self.files: list[Path] = []
+        self.error = ""
+        self._frames: list[can.Message] = []
+        self._q: queue.Queue[TickRecord | None] = queue.Queue(self.rec.queue_size)
+        self._last_drop_log = -math.inf
+        self._dropped_logged = 0
+        self._part = 0
+        self._file: _File | None = None
+        self._last_status = -math.inf
+        self._open()
+        self._thread = threading.Thread(target=self._run, name="session-recorder", daemon=True)
+        self._thread.start()
+
+    # --- the loop thread ---------------------------------------------------------------------------
+
+    def frame(self, msg: can.Message) -> None:
+        """A frame the ingest just took in (the loop thread; between two ticks)."""
+        self._frames.append(msg)
+
+    def tick(
+        self,
+        t: float,
+        sample: SampleSet,
+        result: TickResult | None,
+        decision: Decision,
+        *,
+        model_version: int,
+        learner_updates: int,
+        misses: int,
+        misses_in_row: int,
+        learn_skipped: bool,
+    ) -> bool:
+        """Offer one tick to the writer; False (counted) when its queue is full. Never blocks."""
+        frames, self._frames = tuple(self._frames), []
+        r = result
+        record = TickRecord(
+            t=t,
+            done_t=time.monotonic(),
+            sample=sample,
+            state=None if r is None else r.state.copy(),
+            predictions=None if r is None else r.predictions.copy(),
+            probs=None if r is None else r.probs.copy(),
+            decision=decision,
+            model_version=model_version if r is None else r.model_version,  # the one that decided
+            learner_updates=learner_updates,
+            misses=misses,
+            misses_in_row=misses_in_row,
+            learn_skipped=learn_skipped,
+            frames=frames,
+        )
+        try:
+            self._q.put_nowait(record)
+            return True
+        except queue.Full:
+            self.dropped += 1
+            if t - self._last_drop_log >= DROP_LOG_S:
+                log.warning(
+                    "recording: writer behind, %d tick(s) dropped (%d in all)",
+                    self.dropped - self._dropped_logged,
+                    self.dropped,
+                )
+                self._last_drop_log, self._dropped_logged = t, self.dropped
+            return False
+
+    def status(self) -> dict[str, Any]:
+        """For the daemon's status document."""
+        return {
+            "ticks": self.ticks,
+            "dropped": self.dropped,
+            "queued": self._q.qsize(),
+            "file": str(self._file.path) if self._file is not None else "",
+            "error": self.error,
+        }
+
+    # --- the writer thread -------------------------------------------------------------------------
+
+    def _open(self) -> None:
+        path = self.directory / f"session-{self.session}-{self._part:03d}{SUFFIX}"
+        meta = {**self.metadata, "session": self.session, "part": str(self._part)}
+        self._file = _File(path, meta)
+        self.files.append(path)
+        self._part += 1
+        self._enforce_quota()
+
+    def _run(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is None:
+                return
+            try:
+                self._write(item)
+            except Exception as err:  # a full disk must not stop the loop; the recording stops
+                self.error = f"{type(err).__name__}: {err}"
+                log.error("recording stopped: %s", self.error)
+                self._drain_forever()
+                return
+
+    def _drain_forever(self) -> None:
+        while self._q.get() is not None:
+            self.dropped += 1
+
+    def _write(self, r: TickRecord) -> None:
+        f = self._file
+        assert f is not None
+        off = self.offset_ns
+        k = self.ticks
+        for msg in r.frames:
+            f.add(S.FRAMES, off + round(msg.timestamp * 1e9), S.frame_record(msg))
+        t_ns = off + round(r.t * 1e9)
+        s, d = r.sample, r.decision
+        f.add(
+            S.SAMPLES,
+            t_ns,
+            {
+                "tick": k,
+                "t": s.t,
+                "values": S.named(self.names, s.values),
+                "age_s": S.named(self.names, s.age_s),
+                "health": dataclasses.asdict(s.health),
+            },
+        )
+        if r.state is not None and r.predictions is not None and r.probs is not None:
+            f.add(
+                S.GVF,
+                t_ns,
+                {
+                    "tick": k,
+                    "state": S.named(self.names, r.state),
+                    "predictions": [S.num(v) for v in r.predictions],
+                },
+            )
+            f.add(S.PROBS, t_ns, {"tick": k, "probs": S.named(self.terrains, r.probs)})
+        f.add(
+            S.MODE,
+            t_ns,
+            {
+                "tick": k,
+                "mode": d.mode,
+                "terrain": d.terrain,
+                "source": d.source,
+                "confidence": S.num(d.confidence),
+                "switched": d.switched,
+                "model_version": r.model_version,
+                "learner_updates": r.learner_updates,
+            },
+        )
+        f.add(
+            S.FAULTS,
+            t_ns,
+            {"tick": k, "count": len(d.faults), "faults": list(d.faults), "details": list(d.details)},
+        )
+        sel = s.mode_selection
+        f.add(
+            S.SELECTION,
+            t_ns,
+            {
+                "tick": k,
+                "selection": sel,
+                "terrain": None if sel is None else self.terrains[sel],
+                "age_s": S.num(s.mode_selection_age_s),
+            },
+        )
+        f.add(
+            S.TIMING,
+            t_ns,
+            {
+                "tick": k,
+                "t": r.t,
+                "latency_s": S.num(r.done_t - r.t),
+                "frames": len(r.frames),
+                "misses": r.misses,
+                "misses_in_row": r.misses_in_row,
+                "learn_skipped": r.learn_skipped,
+            },
+        )
+        self.ticks += 1
+        self.frames_written += len(r.frames)
+        if r.t - self._last_status >= 1.0:
+            self._last_status = r.t
+            f.add(
+                S.STATUS,
+                t_ns,
+                {
+                    "ticks": self.ticks,
+                    "dropped": self.dropped,
+                    "frames": self.frames_written,
+                    "file": f.path.name,
+                    "bytes": f.size(),
+                },
+            )
+        f.stream.flush()  # a completed chunk reaches the OS now (crash consistency)
+        if f.size() >= self.rec.rotate_mb * 1e6 or time.monotonic() - f.opened >= self.rec.rotate_s:
+            f.close()
+            self._open()
+
+    def _enforce_quota(self) -> None:
+        """Remove the oldest session files while the directory holds more than ``quota_mb`` (never the open one)."""
+        current = self._file.path if self._file is not None else None
+        files = sorted(self.directory.glob(f"session-*{SUFFIX}"), key=lambda p: (p.stat().st_mtime, p.name))
+        total = sum(p.stat().st_size for p in files)
+        for p in files:
+            if total <= self.rec.quota_mb * 1e6:
+                break
+            if p == current:
+                continue
+            total -= p.stat().st_size
+            p.unlink()
+            log.info("recording: removed %s (above the %g MB quota)", p, self.rec.quota_mb)
+
+    def close(self) -> None:
+        """Write what is queued, finish the file (summary and footer)."""
+        self._q.put(None)
+        self._thread.join(timeout=30.0)
+        if self._file is not None and not self.error:
+            self._file.close()
+        self._file = None
+
+
+def record_daemon(
+    daemon: Any, ingest: Any, directory: str | Path | None = None, **extra: str
+) -> SessionRecorder:
+    """Attach a recorder to a built :class:`~exo_daemon.daemon.service.Daemon` and its ingest (its ``tap``
+    sees every frame); ``daemon.close()`` finishes the file. ``directory`` None: :func:`recording_directory`."""
+    from exo_daemon.daemon.service import model_digest
+
+    config = daemon.config
+    meta = session_metadata(config, model_digest(config), extra)
+    recorder = SessionRecorder(
+        config, directory if directory is not None else recording_directory(config), meta
+    )
+    daemon.recorder = recorder
+    if hasattr(ingest, "tap"):
+        ingest.tap = recorder.frame
+    log.info("recording the session into %s", recorder.files[0])
+    return recorder

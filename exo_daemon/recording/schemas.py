@@ -1,0 +1,171 @@
+"""The session file's channels: topic, JSON Schema and the encoding of one record (docs/recording.md).
+
+Every channel is JSON with a JSON Schema (MCAP ``jsonschema`` encoding), which Foxglove and PlotJuggler
+read without custom code. NaN and ±inf are not JSON: they are written as ``null`` ("no value").
+Values are keyed by signal and terrain name, so a plot's message path reads ``/exo/samples.values.NAME``.
+Pure functions: the writer thread calls them, never the loop.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import can
+import numpy as np
+from numpy.typing import NDArray
+
+FRAMES = "/can/frames"
+SAMPLES = "/exo/samples"
+GVF = "/exo/gvf"
+PROBS = "/exo/probs"
+MODE = "/exo/mode"
+FAULTS = "/exo/faults"
+SELECTION = "/exo/selection"
+TIMING = "/exo/timing"
+STATUS = "/recorder/status"
+
+NUM = {"type": ["number", "null"]}
+INT = {"type": "integer"}
+BOOL = {"type": "boolean"}
+STR = {"type": "string"}
+OPT_INT = {"type": ["integer", "null"]}
+OPT_STR = {"type": ["string", "null"]}
+
+
+def _obj(title: str, props: dict[str, Any]) -> dict[str, Any]:
+    return {"title": title, "type": "object", "properties": props, "required": list(props)}
+
+
+def _by_name(description: str) -> dict[str, Any]:
+    return {"type": "object", "description": description, "additionalProperties": NUM}
+
+
+SCHEMAS: dict[str, dict[str, Any]] = {
+    FRAMES: _obj(
+        "exo.CanFrame",
+        {
+            "timestamp": {"type": "number", "description": "bus timestamp, s (the loop's monotonic clock)"},
+            "id": INT,
+            "extended": BOOL,
+            "remote": BOOL,
+            "error": BOOL,
+            "fd": BOOL,
+            "brs": BOOL,
+            "esi": BOOL,
+            "dlc": INT,
+            "data": {"type": "string", "description": "payload, hex"},
+        },
+    ),
+    SAMPLES: _obj(
+        "exo.SampleSet",
+        {
+            "tick": INT,
+            "t": {"type": "number"},
+            "values": _by_name("physical units, per montage signal; null: no valid value"),
+            "age_s": _by_name("time since the signal's last valid value; null: never"),
+            "health": {"type": "object", "description": "bus health counters since the previous tick"},
+        },
+    ),
+    GVF: _obj(
+        "exo.GvfPredictions",
+        {
+            "tick": INT,
+            "state": _by_name("normalized signals in [0, 1]"),
+            "predictions": {"type": "array", "items": NUM, "description": "(1 − γ)·V, group-major"},
+        },
+    ),
+    PROBS: _obj(
+        "exo.TerrainProbabilities", {"tick": INT, "probs": _by_name("the deployed net's, per terrain")}
+    ),
+    MODE: _obj(
+        "exo.Mode",
+        {
+            "tick": INT,
+            "mode": INT,
+            "terrain": STR,
+            "source": {"type": "string", "enum": ["policy", "manual", "safe"]},
+            "confidence": NUM,
+            "switched": BOOL,
+            "model_version": INT,
+            "learner_updates": INT,
+        },
+    ),
+    FAULTS: _obj(
+        "exo.Faults",
+        {
+            "tick": INT,
+            "count": INT,
+            "faults": {"type": "array", "items": STR},
+            "details": {"type": "array", "items": STR},
+        },
+    ),
+    SELECTION: _obj(
+        "exo.Selection",
+        {"tick": INT, "selection": OPT_INT, "terrain": OPT_STR, "age_s": NUM},
+    ),
+    TIMING: _obj(
+        "exo.LoopTiming",
+        {
+            "tick": INT,
+            "t": {"type": "number", "description": "the tick's scheduled time, s (monotonic)"},
+            "latency_s": NUM,
+            "frames": {"type": "integer", "description": "CAN frames taken in since the previous tick"},
+            "misses": INT,
+            "misses_in_row": INT,
+            "learn_skipped": BOOL,
+        },
+    ),
+    STATUS: _obj(
+        "exo.RecorderStatus",
+        {"ticks": INT, "dropped": INT, "frames": INT, "file": STR, "bytes": INT},
+    ),
+}
+
+
+def schema_bytes(topic: str) -> bytes:
+    return json.dumps(SCHEMAS[topic], separators=(",", ":")).encode()
+
+
+def num(x: float) -> float | None:
+    """A JSON number, or ``null`` for NaN/±inf."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def named(names: Sequence[str], values: NDArray[np.floating] | Iterable[float]) -> dict[str, float | None]:
+    return {n: num(v) for n, v in zip(names, np.asarray(values, dtype=np.float64).tolist(), strict=True)}
+
+
+def frame_record(msg: can.Message) -> dict[str, Any]:
+    """One received frame, everything :func:`frame_from_record` needs to rebuild it exactly."""
+    return {
+        "timestamp": float(msg.timestamp),
+        "id": int(msg.arbitration_id),
+        "extended": bool(msg.is_extended_id),
+        "remote": bool(msg.is_remote_frame),
+        "error": bool(msg.is_error_frame),
+        "fd": bool(msg.is_fd),
+        "brs": bool(msg.bitrate_switch),
+        "esi": bool(msg.error_state_indicator),
+        "dlc": int(msg.dlc),
+        "data": bytes(msg.data).hex(),
+    }
+
+
+def frame_from_record(r: dict[str, Any]) -> can.Message:
+    return can.Message(
+        timestamp=float(r["timestamp"]),
+        arbitration_id=int(r["id"]),
+        is_extended_id=bool(r["extended"]),
+        is_remote_frame=bool(r["remote"]),
+        is_error_frame=bool(r["error"]),
+        is_fd=bool(r["fd"]),
+        bitrate_switch=bool(r["brs"]),
+        error_state_indicator=bool(r["esi"]),
+        dlc=int(r["dlc"]),
+        data=bytes.fromhex(r["data"]),
+        check=False,
+    )
