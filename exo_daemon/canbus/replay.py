@@ -39,6 +39,9 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
     """
     name = Path(path)
     fmt = name.suffix.lower() or "(no suffix)"
+    if fmt == MCAP_SUFFIX:  # a session the daemon recorded (docs/recording.md)
+        yield from read_mcap(name)
+        return
     n = 0
     try:
         if not name.is_file():
@@ -61,6 +64,26 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
         raise LogError(f"{name}: not a valid {fmt} CAN log ({where}): {type(err).__name__}: {what}") from None
     if n == 0:
         raise LogError(f"{name}: no CAN frames in it (an empty or header-only {fmt} log)")
+
+
+MCAP_SUFFIX = ".mcap"
+
+
+def read_mcap(path: Path) -> Iterator[can.Message]:
+    """The CAN frames of a recorded session, as received; :class:`LogError` if it is not one."""
+    from exo_daemon.recording import schemas
+    from exo_daemon.recording.reader import RecordingError, read_messages
+
+    n = 0
+    try:
+        for topic, record in read_messages(path):
+            if topic == schemas.FRAMES:
+                n += 1
+                yield schemas.frame_from_record(record)
+    except RecordingError as err:
+        raise LogError(str(err)) from None
+    if n == 0:
+        raise LogError(f"{path}: no CAN frames in it (a session recorded without frames)")
 
 
 def lockstep(messages: Iterable[can.Message], core: IngestCore, rate_hz: float = 33.0) -> Iterator[SampleSet]:

@@ -152,6 +152,8 @@ def replay_log(
     log_path: str, config_path: str | None, lockstep: bool = True, json_path: str | None = None
 ) -> int:
     """Replay ``log_path``: in lockstep through the whole daemon (virtual clock), or onto the configured bus."""
+    if lockstep and log_path.endswith(".mcap"):  # a recorded session, checked against its decisions
+        return _replay_session(log_path, config_path, json_path)
     config = _load(config_path)
     if config is None:
         return 2
@@ -204,6 +206,27 @@ def _replay_lockstep(config: Config, log_path: str, json_path: str | None) -> in
         "mode_switches": daemon.counters.mode_switches,
         "faults": dict(daemon.counters.faults_seen),
     }
+    print(json.dumps(summary, indent=2))
+    if json_path:
+        Path(json_path).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+@flushed_denormals()
+def _replay_session(path: str, config_path: str | None, json_path: str | None) -> int:
+    """Lockstep replay of a recorded session (docs/recording.md); its own config unless ``--config``."""
+    from exo_daemon.recording.reader import RecordingError
+    from exo_daemon.recording.replay import replay_file
+
+    config = _load(config_path) if config_path else None
+    if config_path and config is None:
+        return 2
+    single_threaded_math()
+    try:
+        summary = replay_file(path, config)
+    except RecordingError as err:
+        print(f"exo-daemon: {err}", file=sys.stderr)
+        return 2
     print(json.dumps(summary, indent=2))
     if json_path:
         Path(json_path).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")

@@ -309,7 +309,8 @@ class Daemon:
         self._learn(s, result)
         if self.recorder is not None:
             p = self.pipeline
-            self.recorder.tick(t, s, result, d, model_version=p.model_version(), learner_updates=p.learner_updates(),
+            self.recorder.tick(t, s, result, d, index=c.ticks - 1, model_version=p.model_version(),
+                               learner_updates=p.learner_updates(),
                                misses=self.loop.stats.misses, misses_in_row=self.misses_in_row,
                                learn_skipped=c.learn_skipped > skipped)  # fmt: skip
         self._maybe_checkpoint(t)

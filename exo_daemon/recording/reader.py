@@ -100,3 +100,11 @@ def read_session(path: str | Path) -> Session:
     if not session.metadata:
         raise RecordingError(f"{path}: no exo-daemon metadata (not a session file)")
     return session
+
+
+def read_metadata(path: str | Path) -> dict[str, str]:
+    """The session's metadata (written before its first message; empty if there is none)."""
+    session = Session(Path(path))
+    for _ in read_messages(path, session):
+        break
+    return session.metadata

@@ -48,6 +48,7 @@ PROFILE = "exo-daemon"
 class TickRecord:
     """What the loop hands over for one tick (its arrays are the tick's own, never reused)."""
 
+    index: int  # the daemon's tick count (a dropped tick leaves a gap)
     t: float
     done_t: float
     sample: SampleSet
@@ -162,6 +163,7 @@ class SessionRecorder:
         result: TickResult | None,
         decision: Decision,
         *,
+        index: int,
         model_version: int,
         learner_updates: int,
         misses: int,
@@ -172,6 +174,7 @@ class SessionRecorder:
         frames, self._frames = tuple(self._frames), []
         r = result
         record = TickRecord(
+            index=index,
             t=t,
             done_t=time.monotonic(),
             sample=sample,
@@ -241,7 +244,7 @@ class SessionRecorder:
         f = self._file
         assert f is not None
         off = self.offset_ns
-        k = self.ticks
+        k = r.index
         for msg in r.frames:
             f.add(S.FRAMES, off + round(msg.timestamp * 1e9), S.frame_record(msg))
         t_ns = off + round(r.t * 1e9)

@@ -10,12 +10,12 @@ import subprocess
 import sys
 import threading
 from pathlib import Path
+from typing import Any
 
 import pytest
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
-from exo_daemon import cli
 from exo_daemon.bench import synthetic_stream
 from exo_daemon.config import ConfigError, config_from_dict, default_config
 from exo_daemon.daemon.clock import VirtualClock
@@ -36,13 +36,10 @@ def _lockstep_daemon(n: int, **recording: object) -> tuple[Daemon, LockstepInges
     return Daemon(base, ingest, None, VirtualClock()), ingest
 
 
-def test_a_recorded_demo_reads_back_with_every_channel_every_tick_and_no_drop(tmp_path: Path) -> None:
-    out = tmp_path / "demo.json"
-    rec = tmp_path / "rec"
-    args = ["demo", "--seconds", "3", "--warmup-seconds", "0", "--json", str(out), "--record", str(rec)]
-    assert cli.main(args) == 0
-    summary = json.loads(out.read_text(encoding="utf-8"))
-    (path,) = rec.glob("*.mcap")
+def test_a_recorded_demo_reads_back_with_every_channel_every_tick_and_no_drop(
+    demo_recording: tuple[dict[str, Any], Path],
+) -> None:
+    summary, path = demo_recording
     assert summary["recording"]["dropped"] == 0 and summary["recording"]["ticks"] == summary["ticks"]
     session = read_session(path)
     assert not session.truncated
