@@ -109,6 +109,26 @@ def _replay(args: argparse.Namespace) -> int:
     return replay_log(args.log, args.config, lockstep=args.lockstep, json_path=args.json)
 
 
+def _record_summary(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from exo_daemon.recording.reader import RecordingError
+    from exo_daemon.recording.summary import record_summary
+
+    try:
+        summary, text = record_summary(args.session, args.png)
+    except RecordingError as err:
+        print(f"exo-daemon record-summary: {err}", file=sys.stderr)
+        return 2
+    print(text)
+    if args.png:
+        print(f"wrote {args.png}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="exo-daemon",
@@ -214,6 +234,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--json", metavar="PATH", help="lockstep: write the summary as JSON to PATH")
     p.set_defaults(func=_replay)
+
+    p = sub.add_parser(
+        "record-summary",
+        help="what a recorded session holds: duration, ticks, drops, switches, faults (docs/recording.md)",
+    )
+    p.add_argument("session", metavar="SESSION.mcap")
+    p.add_argument("--png", metavar="OUT", help="also plot mode and terrain probabilities over time to OUT")
+    p.add_argument("--json", metavar="PATH", help="also write the figures as JSON to PATH")
+    p.set_defaults(func=_record_summary)
 
     p = sub.add_parser("check-config", help="validate a config file and say what it holds")
     p.add_argument("path", metavar="PATH")
