@@ -245,7 +245,9 @@ def run_demo(
         from exo_daemon.recording.recorder import record_daemon
 
         start = rig.daemon.restore_status + (f" + {warmup_s:g} s warm-up" if warm["ticks"] else "")
-        recorder = record_daemon(rig.daemon, rig.ingest, record, start=start, participant=str(participant))
+        recorder = record_daemon(
+            rig.daemon, rig.ingest, record, start=start, participant=f"{participant:02d}"
+        )
     terrains = rig.config.terrains
     subscriber = _ModeSubscriber(rig.endpoint, rig.config.zenoh.prefix, len(terrains))
     time.sleep(0.5)  # let the subscriber's session connect

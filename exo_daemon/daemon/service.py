@@ -42,6 +42,7 @@ log = logging.getLogger(__name__)
 
 LEARN_MIN_REMAINING_S = 0.004  # learn only when at least this much of the period is left
 CHECKPOINT_MIN_REMAINING_S = 0.008
+LABEL_MAX_AGE_S = 1.0  # a selection older than this is not learned from (the rule offline training reuses)
 
 
 class Ingest(Protocol):
@@ -147,7 +148,7 @@ class Daemon:
         store: CheckpointStore | None = None,
         notifier: Notifier | None = None,
         wall_ns: Callable[[], int] = time.monotonic_ns,
-        label_max_age_s: float = 1.0,
+        label_max_age_s: float = LABEL_MAX_AGE_S,
     ) -> None:
         self.config = config
         self.ingest = ingest

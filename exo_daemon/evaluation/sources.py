@@ -1,5 +1,5 @@
 """Where participants' recordings come from: ``synthetic`` (firmware_sim), ``hugadb``, ``logs`` (CAN),
-``csv`` (researchers' own recordings, docs/datasets.md).
+``csv`` (researchers' own recordings, docs/datasets.md), ``mcap`` (the daemon's own, docs/recording.md).
 
 A :class:`TickSource` yields one ``(SampleSet, label)`` per 33 Hz tick in recording order, the way ingest
 hands ticks to the daemon's loop; the evaluation runs them in lockstep on a virtual clock.
@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from exo_daemon.config import Config
 from exo_daemon.sample_set import SampleSet
 
-DATASETS = ("synthetic", "hugadb", "logs", "csv")
+DATASETS = ("synthetic", "hugadb", "logs", "csv", "mcap")
 SYNTHETIC_PARTICIPANTS = tuple(f"{i:02d}" for i in range(1, 11))  # the paper's ten
 DEFAULT_SCENARIO = "paper"  # ~15k ticks, all 7 terrains with transitions (firmware_sim/scenarios)
 LOG_SUFFIXES = (".blf", ".asc", ".csv", ".log")
@@ -162,6 +162,8 @@ def list_participants(dataset: str, data: str | Path) -> list[str]:
         from exo_daemon.datasets import csv_recordings
 
         return csv_recordings.list_participants(data)
+    if dataset == "mcap":
+        return list(_session_files(data))
     raise SourceError(f"unknown dataset {dataset!r}; allowed: {', '.join(DATASETS)}")
 
 
@@ -188,7 +190,26 @@ def open_participant(
         return log_ticks(files[pid], pid, config, max_steps)
     if dataset == "csv":
         return csv_ticks(data, pid, config, max_steps)
+    if dataset == "mcap":  # the daemon's own recordings (docs/recording.md)
+        from exo_daemon.datasets.mcap_sessions import SessionDataError, session_ticks
+
+        sessions = _session_files(data)
+        if pid not in sessions:
+            raise SourceError(f"no recording of participant {pid!r} in {data}")
+        try:
+            return session_ticks(sessions[pid], pid, config, max_steps)
+        except SessionDataError as err:
+            raise SourceError(str(err)) from None
     raise SourceError(f"unknown dataset {dataset!r}; allowed: {', '.join(DATASETS)}")
+
+
+def _session_files(data: str | Path) -> dict[str, list[Path]]:
+    from exo_daemon.datasets.mcap_sessions import SessionDataError, session_files
+
+    try:
+        return session_files(data)
+    except SessionDataError as err:
+        raise SourceError(str(err)) from None
 
 
 def check_participants(requested: Sequence[str] | None, available: Sequence[str]) -> list[str]:

@@ -132,7 +132,7 @@ class SessionRecorder:
         self.names = config.montage.names
         self.terrains = config.terrains
         self.metadata = metadata
-        self.session = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+        self.session = f"{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}-{os.getpid()}"  # unique per process
         self.offset_ns = time.time_ns() - time.monotonic_ns()  # log times on the wall clock (Foxglove)
         self.ticks = 0  # written
         self.dropped = 0
