@@ -13,6 +13,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+LABEL_MAX_AGE_S = 1.0
+"""A selection older than this is no label: the daemon does not learn from it, nor does training."""
+
 
 @dataclass(frozen=True, slots=True)
 class BusHealth:

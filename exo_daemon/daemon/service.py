@@ -26,7 +26,7 @@ from exo_daemon.config import Config, digest, to_mapping
 from exo_daemon.decision.checks import LoopFacts
 from exo_daemon.decision.decider import Decider, Decision
 from exo_daemon.pipeline import Pipeline, TickResult
-from exo_daemon.sample_set import SampleSet
+from exo_daemon.sample_set import LABEL_MAX_AGE_S, SampleSet
 from exo_daemon.zenoh_link import protocol as P
 from exo_daemon.zenoh_link.publisher import ZenohOutputs
 
@@ -42,7 +42,6 @@ log = logging.getLogger(__name__)
 
 LEARN_MIN_REMAINING_S = 0.004  # learn only when at least this much of the period is left
 CHECKPOINT_MIN_REMAINING_S = 0.008
-LABEL_MAX_AGE_S = 1.0  # a selection older than this is not learned from (the rule offline training reuses)
 
 
 class Ingest(Protocol):

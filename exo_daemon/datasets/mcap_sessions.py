@@ -1,9 +1,9 @@
 """``--dataset mcap``: the daemon's own session recordings as a dataset (docs/recording.md).
 
 Each tick's sample set is rebuilt from the recorded CAN frames through the daemon's ingest
-(:func:`exo_daemon.recording.replay.recorded_ticks`), exactly as the live loop saw it. The tick's label
+(:func:`exo_daemon.recording.ticks.recorded_ticks`), exactly as the live loop saw it. The tick's label
 is the user's selection under the rule the daemon learns by online: a selection counts while it is at
-most :data:`~exo_daemon.daemon.service.LABEL_MAX_AGE_S` old, else the tick is unlabelled.
+most :data:`~exo_daemon.sample_set.LABEL_MAX_AGE_S` old, else the tick is unlabelled.
 
 Participants: a file's ``participant`` metadata (the demo writes it), else the folder it lies in below
 ``--data``, else its file name; a participant's files (sessions, rotated parts) run in name order.
@@ -17,11 +17,9 @@ from itertools import islice
 from pathlib import Path
 
 from exo_daemon.config import Config
-from exo_daemon.sample_set import SampleSet
+from exo_daemon.sample_set import LABEL_MAX_AGE_S, SampleSet
 
-
-class SessionDataError(ValueError):
-    """A recordings folder or file that cannot be used; the message names it."""
+from .errors import SourceError
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,7 +48,7 @@ def session_files(root: str | Path) -> dict[str, list[Path]]:
         try:
             meta = read_metadata(p)
         except RecordingError as err:
-            raise SessionDataError(str(err)) from None
+            raise SourceError(str(err)) from None
         pid = meta.get("participant") or (p.parent.name if p.parent != base else p.stem)
         out.setdefault(pid, []).append(p)
     return out
@@ -58,8 +56,6 @@ def session_files(root: str | Path) -> dict[str, list[Path]]:
 
 def fresh_label(sample: SampleSet) -> int | None:
     """The selection as the daemon learns from it online (``Daemon._learn``): fresh enough, or none."""
-    from exo_daemon.daemon.service import LABEL_MAX_AGE_S
-
     if sample.mode_selection is None or sample.mode_selection_age_s > LABEL_MAX_AGE_S:
         return None
     return sample.mode_selection
@@ -68,7 +64,7 @@ def fresh_label(sample: SampleSet) -> int | None:
 def session_ticks(files: list[Path], pid: str, config: Config, max_steps: int | None = None) -> SessionTicks:
     """``pid``'s recorded ticks from ``files``, in order, at most ``max_steps``."""
     from exo_daemon.recording.reader import RecordingError
-    from exo_daemon.recording.replay import recorded_ticks
+    from exo_daemon.recording.ticks import recorded_ticks
 
     def sets() -> Iterator[SampleSet]:
         for f in files:
@@ -78,11 +74,11 @@ def session_ticks(files: list[Path], pid: str, config: Config, max_steps: int | 
     try:
         samples = tuple(islice(sets(), max_steps) if max_steps is not None else sets())
     except (RecordingError, KeyError, ValueError) as err:
-        raise SessionDataError(f"recording of participant {pid!r}: {err}") from None
+        raise SourceError(f"recording of participant {pid!r}: {err}") from None
     if not samples:
-        raise SessionDataError(f"participant {pid!r}: no recorded ticks in {', '.join(map(str, files))}")
+        raise SourceError(f"participant {pid!r}: no recorded ticks in {', '.join(map(str, files))}")
     labels = tuple(fresh_label(s) for s in samples)
     bad = sorted({y for y in labels if y is not None and not 0 <= y < len(config.terrains)})
     if bad:
-        raise SessionDataError(f"participant {pid!r}: selections {bad} are not among the config's terrains")
+        raise SourceError(f"participant {pid!r}: selections {bad} are not among the config's terrains")
     return SessionTicks(pid, samples, labels)

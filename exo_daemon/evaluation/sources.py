@@ -17,16 +17,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from exo_daemon.config import Config
+from exo_daemon.datasets.errors import SourceError as SourceError  # the readers' error, named here too
 from exo_daemon.sample_set import SampleSet
 
 DATASETS = ("synthetic", "hugadb", "logs", "csv", "mcap")
 SYNTHETIC_PARTICIPANTS = tuple(f"{i:02d}" for i in range(1, 11))  # the paper's ten
 DEFAULT_SCENARIO = "paper"  # ~15k ticks, all 7 terrains with transitions (firmware_sim/scenarios)
 LOG_SUFFIXES = (".blf", ".asc", ".csv", ".log")
-
-
-class SourceError(ValueError):
-    """A dataset, participant or recording that cannot be read; the message names it."""
 
 
 class TickSource(Protocol):
@@ -163,7 +160,9 @@ def list_participants(dataset: str, data: str | Path) -> list[str]:
 
         return csv_recordings.list_participants(data)
     if dataset == "mcap":
-        return list(_session_files(data))
+        from exo_daemon.datasets.mcap_sessions import session_files
+
+        return list(session_files(data))
     raise SourceError(f"unknown dataset {dataset!r}; allowed: {', '.join(DATASETS)}")
 
 
@@ -191,25 +190,13 @@ def open_participant(
     if dataset == "csv":
         return csv_ticks(data, pid, config, max_steps)
     if dataset == "mcap":  # the daemon's own recordings (docs/recording.md)
-        from exo_daemon.datasets.mcap_sessions import SessionDataError, session_ticks
+        from exo_daemon.datasets.mcap_sessions import session_files, session_ticks
 
-        sessions = _session_files(data)
+        sessions = session_files(data)
         if pid not in sessions:
             raise SourceError(f"no recording of participant {pid!r} in {data}")
-        try:
-            return session_ticks(sessions[pid], pid, config, max_steps)
-        except SessionDataError as err:
-            raise SourceError(str(err)) from None
+        return session_ticks(sessions[pid], pid, config, max_steps)
     raise SourceError(f"unknown dataset {dataset!r}; allowed: {', '.join(DATASETS)}")
-
-
-def _session_files(data: str | Path) -> dict[str, list[Path]]:
-    from exo_daemon.datasets.mcap_sessions import SessionDataError, session_files
-
-    try:
-        return session_files(data)
-    except SessionDataError as err:
-        raise SourceError(str(err)) from None
 
 
 def check_participants(requested: Sequence[str] | None, available: Sequence[str]) -> list[str]:

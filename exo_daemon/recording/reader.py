@@ -21,7 +21,7 @@ from mcap.stream_reader import StreamReader
 from exo_daemon.config import Config, ConfigError, from_mapping
 
 from . import schemas as S
-from .recorder import PROFILE
+from .schemas import PROFILE
 
 
 class RecordingError(ValueError):

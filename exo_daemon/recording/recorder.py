@@ -41,7 +41,7 @@ log = logging.getLogger(__name__)
 CHUNK_BYTES = 32 * 1024  # about a second of the paper montage's session: little is lost to a kill
 DROP_LOG_S = 10.0
 SUFFIX = ".mcap"
-PROFILE = "exo-daemon"
+PROFILE = S.PROFILE
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -362,10 +362,8 @@ def record_daemon(
 ) -> SessionRecorder:
     """Attach a recorder to a built :class:`~exo_daemon.daemon.service.Daemon` and its ingest (its ``tap``
     sees every frame); ``daemon.close()`` finishes the file. ``directory`` None: :func:`recording_directory`."""
-    from exo_daemon.daemon.service import model_digest
-
     config = daemon.config
-    meta = session_metadata(config, model_digest(config), extra)
+    meta = session_metadata(config, daemon.checkpoint_meta()["config_digest"], extra)
     recorder = SessionRecorder(
         config, directory if directory is not None else recording_directory(config), meta
     )

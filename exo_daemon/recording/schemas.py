@@ -26,6 +26,7 @@ FAULTS = "/exo/faults"
 SELECTION = "/exo/selection"
 TIMING = "/exo/timing"
 STATUS = "/recorder/status"
+PROFILE = "exo-daemon"  # the MCAP profile, and the name of the session's metadata record
 
 NUM = {"type": ["number", "null"]}
 INT = {"type": "integer"}
