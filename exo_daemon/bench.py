@@ -15,6 +15,7 @@ import dataclasses
 import gc
 import json
 import resource
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -190,6 +191,11 @@ TARGETS = (
     Target("misses_idle", "deadline misses, idle", (*_IDLE, "misses"), 0.0, ""),
     Target("misses_loaded", "deadline misses, other core busy", (*_LOADED, "misses"), 0.0, ""),
     Target("peak_rss", "peak RSS", ("peak_rss_mb",), 400.0, "MB"),
+    Target("recorder_cpu_extra", "recorder: CPU share added (recording run − idle run)",
+           ("realtime", "recording", "cpu_share_extra"), 0.02, "share"),
+    Target("tick_p99_recording", "tick p99 with learning and the recorder, idle",
+           ("realtime", "recording", "work_p99_ms"), 5.0, "ms"),
+    Target("misses_recording", "deadline misses with the recorder, idle", ("realtime", "recording", "misses"), 0.0, ""),
 )  # fmt: skip
 
 
@@ -247,6 +253,9 @@ def format_table(result: dict[str, Any]) -> str:
         if "e2e_ms" in r:
             e = r["e2e_ms"]
             lines.append(f"  end-to-end: p50 {e['p50']} ms, p99 {e['p99']} ms, of {e['samples']} samples")
+        if "recorded_ticks" in r:
+            lines.append(f"  recorded {r['recorded_ticks']} ticks ({r['recorder_dropped']} dropped), "
+                         f"{r['recorded_bytes_per_min'] / 1e6:.2f} MB a minute")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -277,6 +286,7 @@ def run_realtime(
     probe_samples: int = 0,
     init: str = PAPER_MODEL,
     config: Config | None = None,
+    record: str | Path | None = None,
 ) -> dict[str, Any]:
     """The daemon's real 33 Hz loop with learning on simulated nodes and real Zenoh (docs/method.md §8),
     on ``config`` (default: the packaged one), started from the model ``init`` (``policy.init``; empty:
@@ -291,7 +301,9 @@ def run_realtime(
     ``cpu_share``: this process's CPU time over the wall time, from the end of the first tick to the end
     of the run: the loop, the CAN notifier, Zenoh, the checkpoint writer, and the simulated nodes' sender
     (the bus's stand-in, so the figure errs high); the subscriber and the busy process are other processes.
-    ``loop_thread_cpu_share``: the loop's thread alone.
+    ``loop_thread_cpu_share``: the loop's thread alone. ``record``: the session recorder writes into
+    that directory (docs/recording.md); its writer thread counts in ``cpu_share``, its files in
+    ``recorded_bytes_per_min``.
 
     As on the device, the loop thread has its core to itself (``configure_realtime(isolate=True)``):
     the nodes' sender, the CAN notifier and Zenoh run on the other, with the probe (the motor
@@ -335,6 +347,11 @@ def run_realtime(
     if probe is not None:
         probe.wait_ready()
         time.sleep(0.5)
+    recorder = None
+    if record is not None:
+        from exo_daemon.recording.recorder import record_daemon
+
+        recorder = record_daemon(rig.daemon, rig.ingest, record)
     pipe = rig.daemon.pipeline
     swaps = {"n": 0, "missed": 0, "version": pipe.model_version(), "misses": 0}
     start: dict[str, float] = {}
@@ -388,6 +405,10 @@ def run_realtime(
         "int8_swaps": swaps["n"],
         "misses_after_swap": swaps["missed"],
     }
+    if recorder is not None:  # rig.close() finished its files
+        size = sum(p.stat().st_size for p in recorder.files if p.exists())
+        out.update(recorded_ticks=recorder.ticks, recorder_dropped=recorder.dropped,
+                   recorded_bytes_per_min=round(size / max(wall_s, 1e-9) * 60.0))  # fmt: skip
     if probe is not None:
         received = probe.samples()
         lat = np.array([(t_recv - decode_mode(raw).t_ns) / 1e6 for t_recv, raw in received])
@@ -412,5 +433,11 @@ def run_full_bench(
             "idle": run_realtime(realtime_s, loaded=False, probe_samples=probes, init=init, config=config),
             "loaded": run_realtime(realtime_s, loaded=True, init=init, config=config),
         }
+        with tempfile.TemporaryDirectory(prefix="exo-bench-rec-") as d:  # the idle run again, recording
+            rec = run_realtime(
+                realtime_s, loaded=False, probe_samples=probes, init=init, config=config, record=d
+            )
+        rec["cpu_share_extra"] = round(rec["cpu_share"] - result["realtime"]["idle"]["cpu_share"], 4)
+        result["realtime"]["recording"] = rec
     result["targets"] = check_targets(result)
     return result

@@ -78,8 +78,9 @@ def read_mcap(path: Path) -> Iterator[can.Message]:
     try:
         for topic, record in read_messages(path):
             if topic == schemas.FRAMES:
-                n += 1
-                yield schemas.frame_from_record(record)
+                for msg in schemas.frames_of(record):
+                    n += 1
+                    yield msg
     except RecordingError as err:
         raise LogError(str(err)) from None
     if n == 0:

@@ -94,7 +94,7 @@ def read_session(path: str | Path) -> Session:
     session = Session(Path(path))
     for topic, record in read_messages(path, session):
         if topic == S.FRAMES:
-            session.frames.append(S.frame_from_record(record))
+            session.frames += S.frames_of(record)
         else:
             session.ticks.setdefault(topic, []).append(record)
     if not session.metadata:

@@ -105,6 +105,7 @@ class _File:
     def add(self, topic: str, t_ns: int, record: dict[str, Any]) -> None:
         data = json.dumps(record, separators=(",", ":"), allow_nan=False).encode()
         self.writer.add_message(self.channels[topic], log_time=t_ns, data=data, publish_time=t_ns)
+        time.sleep(0)  # let a waiting loop thread have the interpreter now, not at the next switch interval
 
     def size(self) -> int:
         return self.stream.tell()
@@ -245,9 +246,8 @@ class SessionRecorder:
         assert f is not None
         off = self.offset_ns
         k = r.index
-        for msg in r.frames:
-            f.add(S.FRAMES, off + round(msg.timestamp * 1e9), S.frame_record(msg))
         t_ns = off + round(r.t * 1e9)
+        f.add(S.FRAMES, t_ns, {"tick": k, "frames": [S.frame_record(m) for m in r.frames]})
         s, d = r.sample, r.decision
         f.add(
             S.SAMPLES,
@@ -256,7 +256,6 @@ class SessionRecorder:
                 "tick": k,
                 "t": s.t,
                 "values": S.named(self.names, s.values),
-                "age_s": S.named(self.names, s.age_s),
                 "health": dataclasses.asdict(s.health),
             },
         )

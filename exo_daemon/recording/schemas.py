@@ -46,18 +46,29 @@ def _by_name(description: str) -> dict[str, Any]:
 
 SCHEMAS: dict[str, dict[str, Any]] = {
     FRAMES: _obj(
-        "exo.CanFrame",
+        "exo.CanFrames",
         {
-            "timestamp": {"type": "number", "description": "bus timestamp, s (the loop's monotonic clock)"},
-            "id": INT,
-            "extended": BOOL,
-            "remote": BOOL,
-            "error": BOOL,
-            "fd": BOOL,
-            "brs": BOOL,
-            "esi": BOOL,
-            "dlc": INT,
-            "data": {"type": "string", "description": "payload, hex"},
+            "tick": INT,
+            "frames": {
+                "type": "array",
+                "description": "the frames the ingest took in before this tick, in order",
+                "items": _obj(
+                    "exo.CanFrame",
+                    {
+                        "timestamp": {
+                            "type": "number",
+                            "description": "receive time, s (the loop's monotonic clock)",
+                        },
+                        "id": INT,
+                        "flags": {
+                            "type": "integer",
+                            "description": "1 extended, 2 remote, 4 error, 8 FD, 16 BRS, 32 ESI",
+                        },
+                        "dlc": INT,
+                        "data": {"type": "string", "description": "payload, hex"},
+                    },
+                ),
+            },
         },
     ),
     SAMPLES: _obj(
@@ -66,7 +77,6 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "tick": INT,
             "t": {"type": "number"},
             "values": _by_name("physical units, per montage signal; null: no valid value"),
-            "age_s": _by_name("time since the signal's last valid value; null: never"),
             "health": {"type": "object", "description": "bus health counters since the previous tick"},
         },
     ),
@@ -140,33 +150,40 @@ def named(names: Sequence[str], values: NDArray[np.floating] | Iterable[float]) 
     return {n: num(v) for n, v in zip(names, np.asarray(values, dtype=np.float64).tolist(), strict=True)}
 
 
+_FLAGS = (
+    "is_extended_id",
+    "is_remote_frame",
+    "is_error_frame",
+    "is_fd",
+    "bitrate_switch",
+    "error_state_indicator",
+)
+
+
 def frame_record(msg: can.Message) -> dict[str, Any]:
     """One received frame, everything :func:`frame_from_record` needs to rebuild it exactly."""
+    flags = sum(1 << i for i, name in enumerate(_FLAGS) if getattr(msg, name))
     return {
         "timestamp": float(msg.timestamp),
         "id": int(msg.arbitration_id),
-        "extended": bool(msg.is_extended_id),
-        "remote": bool(msg.is_remote_frame),
-        "error": bool(msg.is_error_frame),
-        "fd": bool(msg.is_fd),
-        "brs": bool(msg.bitrate_switch),
-        "esi": bool(msg.error_state_indicator),
+        "flags": flags,
         "dlc": int(msg.dlc),
         "data": bytes(msg.data).hex(),
     }
 
 
 def frame_from_record(r: dict[str, Any]) -> can.Message:
+    flags = int(r["flags"])
     return can.Message(
         timestamp=float(r["timestamp"]),
         arbitration_id=int(r["id"]),
-        is_extended_id=bool(r["extended"]),
-        is_remote_frame=bool(r["remote"]),
-        is_error_frame=bool(r["error"]),
-        is_fd=bool(r["fd"]),
-        bitrate_switch=bool(r["brs"]),
-        error_state_indicator=bool(r["esi"]),
         dlc=int(r["dlc"]),
         data=bytes.fromhex(r["data"]),
         check=False,
+        **{name: bool(flags >> i & 1) for i, name in enumerate(_FLAGS)},
     )
+
+
+def frames_of(record: dict[str, Any]) -> list[can.Message]:
+    """The frames of one ``/can/frames`` message."""
+    return [frame_from_record(r) for r in record["frames"]]

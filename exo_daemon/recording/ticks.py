@@ -44,7 +44,7 @@ def recorded_ticks(path: str, config: Config) -> Iterator[RecordedTick]:
     last: dict[str, dict[str, Any]] = {}
     for topic, rec in read_messages(path):
         if topic == S.FRAMES:
-            pending.append(S.frame_from_record(rec))
+            pending += S.frames_of(rec)
             continue
         if topic != S.TIMING:
             last[topic] = rec

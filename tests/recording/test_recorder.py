@@ -61,7 +61,7 @@ def test_a_recorded_demo_reads_back_with_every_channel_every_tick_and_no_drop(
             c.topic: stats.channel_message_counts[c.id] for c in reader.get_summary().channels.values()
         }
         assert set(by_topic) == set(S.SCHEMAS)
-        assert all(by_topic[t] == n for t in PER_TICK) and by_topic[S.FRAMES] == len(session.frames)
+        assert all(by_topic[t] == n for t in (S.FRAMES, *PER_TICK))  # the frames: one message a tick
         schemas = reader.get_summary().schemas.values()
         assert {s.encoding for s in schemas} == {"jsonschema"}
         assert all(json.loads(s.data)["type"] == "object" for s in schemas)
