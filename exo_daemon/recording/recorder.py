@@ -20,6 +20,7 @@ import os
 import queue
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
@@ -40,6 +41,7 @@ log = logging.getLogger(__name__)
 
 CHUNK_BYTES = 32 * 1024  # about a second of the paper montage's session: little is lost to a kill
 DROP_LOG_S = 10.0
+PACE_MARGIN_S = 0.002  # paced: the writer stops this long before the next tick's preparation
 SUFFIX = ".mcap"
 PROFILE = S.PROFILE
 
@@ -102,10 +104,10 @@ class _File:
         self.opened = time.monotonic()
         self.stream.flush()
 
-    def add(self, topic: str, t_ns: int, record: dict[str, Any]) -> None:
+    def add(self, topic: str, t_ns: int, pace: Callable[[], None], record: dict[str, Any]) -> None:
+        pace()
         data = json.dumps(record, separators=(",", ":"), allow_nan=False).encode()
         self.writer.add_message(self.channels[topic], log_time=t_ns, data=data, publish_time=t_ns)
-        time.sleep(0)  # let a waiting loop thread have the interpreter now, not at the next switch interval
 
     def size(self) -> int:
         return self.stream.tell()
@@ -126,6 +128,7 @@ class SessionRecorder:
         directory: str | Path,
         metadata: dict[str, str],
         rec: RecordingConfig | None = None,
+        paced: bool = False,
     ) -> None:
         self.rec = rec or config.recording
         self.directory = Path(directory)
@@ -147,6 +150,14 @@ class SessionRecorder:
         self._part = 0
         self._file: _File | None = None
         self._last_status = -math.inf
+        # paced (the real loop, t on the monotonic clock): write only between a tick's end and the next
+        # tick's preparation, so the writer never holds the interpreter while the loop works
+        self._paced = paced
+        self._window = config.loop.prepare_s + PACE_MARGIN_S
+        self._period = 1.0 / config.loop.rate_hz
+        self._write_until = math.inf
+        self._handover = threading.Event()
+        self._closing = False
         self._open()
         self._thread = threading.Thread(target=self._run, name="session-recorder", daemon=True)
         self._thread.start()
@@ -190,6 +201,9 @@ class SessionRecorder:
             learn_skipped=learn_skipped,
             frames=frames,
         )
+        if self._paced:
+            self._write_until = t + self._period - self._window
+            self._handover.set()
         try:
             self._q.put_nowait(record)
             return True
@@ -241,17 +255,26 @@ class SessionRecorder:
         while self._q.get() is not None:
             self.dropped += 1
 
+    def _pace(self) -> None:
+        """Paced: wait for the next tick's hand-over once this period's free window has closed."""
+        while self._paced and not self._closing and time.monotonic() > self._write_until:
+            self._handover.clear()
+            if time.monotonic() <= self._write_until:  # a hand-over came in between
+                return
+            self._handover.wait(1.0)
+
     def _write(self, r: TickRecord) -> None:
-        f = self._file
+        f, pace = self._file, self._pace
         assert f is not None
         off = self.offset_ns
         k = r.index
         t_ns = off + round(r.t * 1e9)
-        f.add(S.FRAMES, t_ns, {"tick": k, "frames": [S.frame_record(m) for m in r.frames]})
+        f.add(S.FRAMES, t_ns, pace, {"tick": k, "frames": [S.frame_record(m) for m in r.frames]})
         s, d = r.sample, r.decision
         f.add(
             S.SAMPLES,
             t_ns,
+            pace,
             {
                 "tick": k,
                 "t": s.t,
@@ -263,16 +286,18 @@ class SessionRecorder:
             f.add(
                 S.GVF,
                 t_ns,
+                pace,
                 {
                     "tick": k,
                     "state": S.named(self.names, r.state),
                     "predictions": [S.num(v) for v in r.predictions],
                 },
             )
-            f.add(S.PROBS, t_ns, {"tick": k, "probs": S.named(self.terrains, r.probs)})
+            f.add(S.PROBS, t_ns, pace, {"tick": k, "probs": S.named(self.terrains, r.probs)})
         f.add(
             S.MODE,
             t_ns,
+            pace,
             {
                 "tick": k,
                 "mode": d.mode,
@@ -287,12 +312,14 @@ class SessionRecorder:
         f.add(
             S.FAULTS,
             t_ns,
+            pace,
             {"tick": k, "count": len(d.faults), "faults": list(d.faults), "details": list(d.details)},
         )
         sel = s.mode_selection
         f.add(
             S.SELECTION,
             t_ns,
+            pace,
             {
                 "tick": k,
                 "selection": sel,
@@ -303,6 +330,7 @@ class SessionRecorder:
         f.add(
             S.TIMING,
             t_ns,
+            pace,
             {
                 "tick": k,
                 "t": r.t,
@@ -320,6 +348,7 @@ class SessionRecorder:
             f.add(
                 S.STATUS,
                 t_ns,
+                pace,
                 {
                     "ticks": self.ticks,
                     "dropped": self.dropped,
@@ -349,6 +378,8 @@ class SessionRecorder:
 
     def close(self) -> None:
         """Write what is queued, finish the file (summary and footer)."""
+        self._closing = True
+        self._handover.set()
         self._q.put(None)
         self._thread.join(timeout=30.0)
         if self._file is not None and not self.error:
