@@ -33,7 +33,7 @@ from exo_daemon.config import Config, digest, to_mapping
 from exo_daemon.config.schema import RecordingConfig
 from exo_daemon.decision.decider import Decision
 from exo_daemon.pipeline import TickResult
-from exo_daemon.sample_set import SampleSet
+from exo_daemon.sample_set import BusHealth, SampleSet
 
 from . import schemas as S
 
@@ -44,6 +44,7 @@ DROP_LOG_S = 10.0
 PACE_MARGIN_S = 0.002  # paced: the writer stops this long before the next tick's preparation
 SUFFIX = ".mcap"
 PROFILE = S.PROFILE
+HEALTH_FIELDS = tuple(f.name for f in dataclasses.fields(BusHealth))
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -279,7 +280,7 @@ class SessionRecorder:
                 "tick": k,
                 "t": s.t,
                 "values": S.named(self.names, s.values),
-                "health": dataclasses.asdict(s.health),
+                "health": {k: getattr(s.health, k) for k in HEALTH_FIELDS},
             },
         )
         if r.state is not None and r.predictions is not None and r.probs is not None:
@@ -290,7 +291,7 @@ class SessionRecorder:
                 {
                     "tick": k,
                     "state": S.named(self.names, r.state),
-                    "predictions": [S.num(v) for v in r.predictions],
+                    "predictions": S.numbers(r.predictions),
                 },
             )
             f.add(S.PROBS, t_ns, pace, {"tick": k, "probs": S.named(self.terrains, r.probs)})

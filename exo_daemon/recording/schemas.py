@@ -52,22 +52,14 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "frames": {
                 "type": "array",
                 "description": "the frames the ingest took in before this tick, in order",
-                "items": _obj(
-                    "exo.CanFrame",
-                    {
-                        "timestamp": {
-                            "type": "number",
-                            "description": "receive time, s (the loop's monotonic clock)",
-                        },
-                        "id": INT,
-                        "flags": {
-                            "type": "integer",
-                            "description": "1 extended, 2 remote, 4 error, 8 FD, 16 BRS, 32 ESI",
-                        },
-                        "dlc": INT,
-                        "data": {"type": "string", "description": "payload, hex"},
-                    },
-                ),
+                "items": {
+                    "type": "array",
+                    "description": "[timestamp: receive time, s (the loop's monotonic clock), id, flags: 1 extended, "
+                    "2 remote, 4 error, 8 FD, 16 BRS, 32 ESI, dlc, data: payload, hex]",
+                    "prefixItems": [{"type": "number"}, INT, INT, INT, STR],
+                    "minItems": 5,
+                    "maxItems": 5,
+                },
             },
         },
     ),
@@ -147,7 +139,17 @@ def num(x: float) -> float | None:
 
 
 def named(names: Sequence[str], values: NDArray[np.floating] | Iterable[float]) -> dict[str, float | None]:
-    return {n: num(v) for n, v in zip(names, np.asarray(values, dtype=np.float64).tolist(), strict=True)}
+    a = np.asarray(values, dtype=np.float64)
+    if len(names) != a.size:
+        raise ValueError(f"{len(names)} names for {a.size} values")
+    if np.isfinite(a).all():  # the usual tick: no element to check
+        return dict(zip(names, a.tolist(), strict=True))
+    return {n: num(v) for n, v in zip(names, a.tolist(), strict=True)}
+
+
+def numbers(values: NDArray[np.floating]) -> list[float | None]:
+    a = np.asarray(values, dtype=np.float64)
+    return a.tolist() if np.isfinite(a).all() else [num(v) for v in a.tolist()]
 
 
 _FLAGS = (
@@ -160,25 +162,20 @@ _FLAGS = (
 )
 
 
-def frame_record(msg: can.Message) -> dict[str, Any]:
-    """One received frame, everything :func:`frame_from_record` needs to rebuild it exactly."""
+def frame_record(msg: can.Message) -> list[Any]:
+    """One received frame, ``[timestamp, id, flags, dlc, data]``: all :func:`frame_from_record` needs
+    to rebuild it exactly."""
     flags = sum(1 << i for i, name in enumerate(_FLAGS) if getattr(msg, name))
-    return {
-        "timestamp": float(msg.timestamp),
-        "id": int(msg.arbitration_id),
-        "flags": flags,
-        "dlc": int(msg.dlc),
-        "data": bytes(msg.data).hex(),
-    }
+    return [float(msg.timestamp), int(msg.arbitration_id), flags, int(msg.dlc), bytes(msg.data).hex()]
 
 
-def frame_from_record(r: dict[str, Any]) -> can.Message:
-    flags = int(r["flags"])
+def frame_from_record(r: list[Any]) -> can.Message:
+    timestamp, fid, flags, dlc, data = r
     return can.Message(
-        timestamp=float(r["timestamp"]),
-        arbitration_id=int(r["id"]),
-        dlc=int(r["dlc"]),
-        data=bytes.fromhex(r["data"]),
+        timestamp=float(timestamp),
+        arbitration_id=int(fid),
+        dlc=int(dlc),
+        data=bytes.fromhex(data),
         check=False,
         **{name: bool(flags >> i & 1) for i, name in enumerate(_FLAGS)},
     )
