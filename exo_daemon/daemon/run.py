@@ -208,7 +208,7 @@ def replay_log(
     A recorded session (``.mcap``) in lockstep is checked against its recorded decisions.
     """
     if lockstep and log_path.endswith(".mcap"):  # a recorded session (docs/recording.md)
-        return _replay_session(log_path, config_path, json_path)
+        return _replay_session(log_path, config_path, json_path, init)
     config = _load(config_path)
     if config is None:
         return 2
@@ -306,8 +306,9 @@ def _replay_lockstep(
 
 
 @flushed_denormals()
-def _replay_session(path: str, config_path: str | None, json_path: str | None) -> int:
-    """Lockstep replay of a recorded session (docs/recording.md); its own config unless ``--config``."""
+def _replay_session(path: str, config_path: str | None, json_path: str | None, init: str | None) -> int:
+    """Lockstep replay of a recorded session (docs/recording.md); its own config unless ``--config``,
+    its own model unless ``--init``."""
     from exo_daemon.recording.reader import RecordingError
     from exo_daemon.recording.replay import replay_file
 
@@ -316,7 +317,7 @@ def _replay_session(path: str, config_path: str | None, json_path: str | None) -
         return 2
     single_threaded_math()
     try:
-        summary = replay_file(path, config)
+        summary = replay_file(path, config, init)
     except RecordingError as err:
         print(f"exo-daemon: {err}", file=sys.stderr)
         return 2

@@ -41,6 +41,7 @@ log = logging.getLogger(__name__)
 
 CHUNK_BYTES = 32 * 1024  # about a second of the paper montage's session: little is lost to a kill
 DROP_LOG_S = 10.0
+BATCH_TICKS = 16  # paced: ticks written at one wake-up (half a second: fewer wake-ups, warmer caches)
 PACE_MARGIN_S = 0.002  # paced: the writer stops this long before the next tick's preparation
 SUFFIX = ".mcap"
 PROFILE = S.PROFILE
@@ -158,6 +159,7 @@ class SessionRecorder:
         self._period = 1.0 / config.loop.rate_hz
         self._write_until = math.inf
         self._handover = threading.Event()
+        self._batch = threading.Event()  # paced: the writer wakes once a batch of ticks is queued
         self._closing = False
         self._open()
         self._thread = threading.Thread(target=self._run, name="session-recorder", daemon=True)
@@ -185,6 +187,9 @@ class SessionRecorder:
     ) -> bool:
         """Offer one tick to the writer; False (counted) when its queue is full. Never blocks."""
         frames, self._frames = tuple(self._frames), []
+        if self.error:  # the writer stopped (a full disk): every tick from now on is a drop
+            self.dropped += 1
+            return False
         r = result
         record = TickRecord(
             index=index,
@@ -207,6 +212,8 @@ class SessionRecorder:
             self._handover.set()
         try:
             self._q.put_nowait(record)
+            if self._paced and (index % BATCH_TICKS == 0 or self._q.qsize() * 2 >= self.rec.queue_size):
+                self._batch.set()
             return True
         except queue.Full:
             self.dropped += 1
@@ -239,22 +246,30 @@ class SessionRecorder:
         self._part += 1
         self._enforce_quota()
 
+    def _batch_of_items(self) -> list[TickRecord | None]:
+        """Unpaced: the next item. Paced: every queued item, once the loop says a batch is ready."""
+        if not self._paced:
+            return [self._q.get()]
+        self._batch.wait()
+        self._batch.clear()
+        items: list[TickRecord | None] = []
+        while True:
+            try:
+                items.append(self._q.get_nowait())
+            except queue.Empty:
+                return items
+
     def _run(self) -> None:
         while True:
-            item = self._q.get()
-            if item is None:
-                return
-            try:
-                self._write(item)
-            except Exception as err:  # a full disk must not stop the loop; the recording stops
-                self.error = f"{type(err).__name__}: {err}"
-                log.error("recording stopped: %s", self.error)
-                self._drain_forever()
-                return
-
-    def _drain_forever(self) -> None:
-        while self._q.get() is not None:
-            self.dropped += 1
+            for item in self._batch_of_items():
+                if item is None:
+                    return
+                try:
+                    self._write(item)
+                except Exception as err:  # a full disk must not stop the loop; the recording stops
+                    self.error = f"{type(err).__name__}: {err}"
+                    log.error("recording stopped: %s", self.error)
+                    return
 
     def _pace(self) -> None:
         """Paced: wait for the next tick's hand-over once this period's free window has closed."""
@@ -381,7 +396,10 @@ class SessionRecorder:
         """Write what is queued, finish the file (summary and footer)."""
         self._closing = True
         self._handover.set()
-        self._q.put(None)
+        if self._thread.is_alive():
+            self._batch.set()  # a paced writer drains what is queued, so the put below cannot wait long
+            self._q.put(None)  # the writer takes it after what is queued
+        self._batch.set()
         self._thread.join(timeout=30.0)
         if self._file is not None and not self.error:
             self._file.close()

@@ -12,6 +12,7 @@ is replayed all the same, and the summary says why it is not expected to match.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Any
@@ -107,8 +108,9 @@ def replay_session(path: str, config: Config, metadata: dict[str, str]) -> dict[
     }
 
 
-def replay_file(path: str, config: Config | None = None) -> dict[str, Any]:
-    """:func:`replay_session` with the session's own config unless ``config`` is given."""
+def replay_file(path: str, config: Config | None = None, init: str | None = None) -> dict[str, Any]:
+    """:func:`replay_session` with the session's own config unless ``config`` is given, and its model
+    (``policy.init``) unless ``init`` is."""
     from .reader import RecordingError, read_metadata
 
     metadata = read_metadata(path)
@@ -118,4 +120,6 @@ def replay_file(path: str, config: Config | None = None) -> dict[str, Any]:
         config = Session(Path(path), metadata).config()
     if not metadata:
         raise RecordingError(f"{path}: no exo-daemon metadata (not a session file)")
+    if init is not None:
+        config = dataclasses.replace(config, policy=dataclasses.replace(config.policy, init=init))
     return replay_session(path, config, metadata)

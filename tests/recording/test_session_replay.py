@@ -28,12 +28,17 @@ def test_lockstep_replay_reproduces_the_recorded_decisions_bit_for_bit(
     assert r["mode_switches"] == live["mode_switches"] and r["faults"] == live["faults"]
 
 
-def test_replay_with_another_model_does_not_match(demo_recording: tuple[dict[str, Any], Path]) -> None:
+def test_replay_with_another_model_does_not_match(
+    demo_recording: tuple[dict[str, Any], Path], tmp_path: Path
+) -> None:
     config = read_session(demo_recording[1]).config()
     untrained = dataclasses.replace(config, policy=dataclasses.replace(config.policy, init=""))
     r = replay_file(str(demo_recording[1]), untrained)
     assert r["ticks"] == demo_recording[0]["ticks"]
     assert not r["exact"] and r["first_mismatch_tick"] is not None
+    out = tmp_path / "untrained.json"  # the same through the command line's --init
+    assert cli.main(["replay", str(demo_recording[1]), "--lockstep", "--init", "", "--json", str(out)]) == 0
+    assert json.loads(out.read_text(encoding="utf-8"))["decisions_matched"] == r["decisions_matched"]
 
 
 def test_the_recorded_frames_read_as_a_can_log(demo_recording: tuple[dict[str, Any], Path]) -> None:
