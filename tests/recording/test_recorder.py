@@ -155,3 +155,20 @@ def test_a_recorder_makes_its_directory_and_names_its_files(tmp_path: Path) -> N
     recorder.close()
     (path,) = (tmp_path / "new" / "dir").glob("session-*-000.mcap")
     assert read_session(path).metadata["k"] == "v"
+
+
+def test_a_writer_that_fails_stops_recording_and_the_loop_goes_on(tmp_path: Path) -> None:
+    daemon, ingest = _lockstep_daemon(20)
+    recorder = record_daemon(daemon, ingest, tmp_path)
+
+    def full_disk(item: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    recorder._write = full_disk  # type: ignore[method-assign]
+    daemon.tick(0, 0.0)
+    recorder._thread.join(timeout=10)  # the writer gave up on its first tick
+    assert "No space left" in daemon.status()["recording"]["error"]
+    for k in range(1, 20):
+        daemon.tick(k, k / 33.0)
+    assert daemon.counters.ticks == 20 and recorder.dropped == 19
+    daemon.close()  # returns: nothing waits for the stopped writer
