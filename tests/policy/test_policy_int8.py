@@ -13,9 +13,9 @@ from safetensors.numpy import load_file, save_file
 
 from exo_daemon.config.schema import PolicyConfig
 from exo_daemon.policy.backprop import BatchGradient
-from exo_daemon.policy.int8 import Int8Policy, torch_logits
+from exo_daemon.policy.int8 import Int8Policy
 from exo_daemon.policy.learner import FlatAdam, flatten_parameters
-from exo_daemon.policy.nets import NET_KINDS, PolicyNet, build_net
+from exo_daemon.policy.nets import NET_KINDS, PolicyNet, build_net, torch_logits
 from exo_daemon.policy.replay import ReservoirBuffer
 
 N_S, N_T, PRED_SCALE = 30, 7, 1 / (1 - 0.94)  # predictions as raw discounted sums: ~17x the signals
@@ -181,8 +181,13 @@ def test_immutable_after_build(trained: dict) -> None:
     np.testing.assert_array_equal(q.logits(s[0], p[0]), before)
     with pytest.raises(AttributeError):
         q.kind = "control"
-    with pytest.raises(ValueError, match="read-only"):
-        q._layers[0][0][0, 0] = 1
+    for layer in q.layers:
+        for a in (layer.weight_q, layer.bias_q, layer.w, layer.b, layer.m):
+            with pytest.raises(ValueError, match="read-only"):
+                a[...] = 0
+    with pytest.raises(AttributeError):
+        q.layers[0].shift = 3  # type: ignore[misc]
+    np.testing.assert_array_equal(q.logits(s[0], p[0]), before)
 
 
 def test_out_of_range_inputs_saturate(trained: dict) -> None:
@@ -266,3 +271,19 @@ def test_bias_correction_centres_the_logits_on_the_calibration_rows(kind: str, t
     ]
     print(f"{kind}: mean logit error in accumulator units {np.abs(units.mean(axis=0)).max():.3f}")
     assert np.abs(units.mean(axis=0)).max() <= 0.5 + 1e-3
+
+
+def test_layers_that_could_overflow_or_lose_exactness_are_refused(trained: dict) -> None:
+    """A layer's multiplier, shift and bias codes are checked against the bounds that keep the int32
+    accumulator and the float64 registers exact (module docstring of quantize), naming the layer."""
+    _, q, _ = trained["latent_gvf"]
+    for key, bad in (
+        ("layer0/multiplier", lambda a: a.astype(np.int32)),
+        ("layer0/multiplier", lambda a: a + 2**22),
+        ("layer1/shift", lambda a: a * 0),
+        ("layer2/bias_q", lambda a: np.full_like(a, 2**31 - 1)),
+    ):
+        st = q.state_arrays()
+        st[key] = bad(st[key])
+        with pytest.raises(ValueError, match=key.split("/")[0]):
+            Int8Policy(st)
