@@ -64,7 +64,7 @@ def _check_config(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from exo_daemon.daemon.run import run_service
 
-    return run_service(args.config, init=args.init)
+    return run_service(args.config, init=args.init, record=args.record)
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -89,6 +89,7 @@ def _demo(args: argparse.Namespace) -> int:
             warmup_s=args.warmup_seconds,
             init=args.init,
             listen=args.listen,
+            record=args.record,
         )
     except ZenohLinkError as err:  # e.g. --listen on a port in use
         print(f"exo-daemon demo: {err}", file=sys.stderr)
@@ -121,6 +122,26 @@ def _replay(args: argparse.Namespace) -> int:
     return replay_log(
         args.log, args.config, lockstep=args.lockstep, json_path=args.json, init=args.init, strict=args.strict
     )
+
+
+def _record_summary(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from exo_daemon.recording.reader import RecordingError
+    from exo_daemon.recording.summary import record_summary
+
+    try:
+        summary, text = record_summary(args.session, args.png)
+    except RecordingError as err:
+        print(f"exo-daemon record-summary: {err}", file=sys.stderr)
+        return 2
+    print(text)
+    if args.png:
+        print(f"wrote {args.png}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -161,6 +182,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="MODEL",
         help="start from this model when no checkpoint exists (overrides policy.init)",
     )
+    p.add_argument(
+        "--record",
+        metavar="DIR",
+        help="record the session into DIR as MCAP: every CAN frame and every tick (docs/recording.md)",
+    )
     p.set_defaults(func=_run)
 
     p = sub.add_parser(
@@ -193,6 +219,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--listen",
         metavar="ENDPOINT",
         help="the daemon's Zenoh endpoint, e.g. tcp/127.0.0.1:7447 (default: a free loopback port; printed)",
+    )
+    p.add_argument(
+        "--record",
+        metavar="DIR",
+        help="record the session into DIR as MCAP: every CAN frame and every tick (docs/recording.md)",
     )
     p.set_defaults(func=_demo)
 
@@ -232,6 +263,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="refuse a log that ended early (a cut .blf or .asc) instead of replaying what it holds",
     )
     p.set_defaults(func=_replay)
+
+    p = sub.add_parser(
+        "record-summary",
+        help="what a recorded session holds: duration, ticks, drops, switches, faults (docs/recording.md)",
+    )
+    p.add_argument("session", metavar="SESSION.mcap")
+    p.add_argument("--png", metavar="OUT", help="also plot mode and terrain probabilities over time to OUT")
+    p.add_argument("--json", metavar="PATH", help="also write the figures as JSON to PATH")
+    p.set_defaults(func=_record_summary)
 
     p = sub.add_parser("check-config", help="validate a config file and say what it holds")
     p.add_argument("path", metavar="PATH")

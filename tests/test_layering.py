@@ -21,7 +21,16 @@ PACKAGE = Path(__file__).resolve().parents[1] / "exo_daemon"
 #: chains state to policy, and the decision takes its result, so the decision sits above it.
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("ground floor", ("exo_daemon", "exo_daemon.sample_set", "exo_daemon.config", "exo_daemon.runtime")),
-    ("inputs", ("exo_daemon.canbus", "exo_daemon.datasets")),
+    (
+        "inputs",
+        (
+            "exo_daemon.canbus",
+            "exo_daemon.datasets",
+            "exo_daemon.recording.schemas",
+            "exo_daemon.recording.reader",
+            "exo_daemon.recording.ticks",
+        ),
+    ),
     ("state", ("exo_daemon.state",)),
     ("features", ("exo_daemon.features",)),
     ("gvf", ("exo_daemon.gvf",)),
@@ -31,7 +40,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("zenoh_link", ("exo_daemon.zenoh_link",)),
     ("training", ("exo_daemon.training",)),
     ("evaluation", ("exo_daemon.evaluation",)),
-    ("daemon", ("exo_daemon.daemon",)),
+    ("daemon", ("exo_daemon.daemon", "exo_daemon.recording")),
     ("operations", ("exo_daemon.reliability", "exo_daemon.bench", "exo_daemon.dashboard")),
     (
         "command line",

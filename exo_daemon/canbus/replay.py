@@ -106,6 +106,9 @@ def read_log(
 
 def _messages(name: Path, early: str | None, early_end: Callable[[str], None]) -> Iterator[can.Message]:
     fmt = name.suffix.lower() or "(no suffix)"
+    if fmt == MCAP_SUFFIX:  # a session the daemon recorded (docs/recording.md)
+        yield from read_mcap(name)
+        return
     n = 0
     t_first = t_last = 0.0
     try:
@@ -132,6 +135,27 @@ def _messages(name: Path, early: str | None, early_end: Callable[[str], None]) -
         raise LogError(f"{name}: no CAN frames in it (an empty or header-only {fmt} log)")
     if early:
         early_end(f"{name}: {early}; read {n} frames ({t_last - t_first:.2f} s of log) up to there")
+
+
+MCAP_SUFFIX = ".mcap"
+
+
+def read_mcap(path: Path) -> Iterator[can.Message]:
+    """The CAN frames of a recorded session, as received; :class:`LogError` if it is not one."""
+    from exo_daemon.recording import schemas
+    from exo_daemon.recording.reader import RecordingError, read_messages
+
+    n = 0
+    try:
+        for topic, record in read_messages(path):
+            if topic == schemas.FRAMES:
+                for msg in schemas.frames_of(record):
+                    n += 1
+                    yield msg
+    except RecordingError as err:
+        raise LogError(str(err)) from None
+    if n == 0:
+        raise LogError(f"{path}: no CAN frames in it (a session recorded without frames)")
 
 
 def lockstep(messages: Iterable[can.Message], core: IngestCore, rate_hz: float = 33.0) -> Iterator[SampleSet]:

@@ -277,9 +277,11 @@ def run_demo(
     warmup_s: float = 180.0,
     listen: str | None = None,
     init: str = DEMO_MODEL,
+    record: str | None = None,
 ) -> dict[str, Any]:
     """Start from ``init`` (empty: untrained), warm up (``warmup_s`` simulated seconds in lockstep),
     then run the demo for ``seconds`` of real time; prints live lines and returns the summary.
+    ``record``: a directory to record the live run into (docs/recording.md).
 
     A model ``init`` names that this config cannot use is a :class:`~exo_daemon.model.ModelError`
     before anything starts (never an untrained run that says it started from it).
@@ -300,6 +302,14 @@ def run_demo(
         rig.close()
         raise ModelError(f"model {init}: could not be applied (see the log above); nothing was run")
     warm = warm_up(rig, warmup_s, participant)
+    recorder = None
+    if record is not None:
+        from exo_daemon.recording.recorder import record_daemon
+
+        start = rig.daemon.restore_status + (f" + {warmup_s:g} s warm-up" if warm["ticks"] else "")
+        recorder = record_daemon(
+            rig.daemon, rig.ingest, record, start=start, participant=f"{participant:02d}"
+        )
     terrains = rig.config.terrains
     subscriber = _ModeSubscriber(rig.endpoint, rig.config.zenoh.prefix, len(terrains))
     time.sleep(0.5)  # let the subscriber's session connect
@@ -396,6 +406,10 @@ def run_demo(
     }
     subscriber.close()
     rig.close()
+    if recorder is not None:
+        files = [str(p) for p in recorder.files]
+        summary["recording"] = {**recorder.status(), "files": files}
+        print(f"recorded {recorder.ticks} ticks ({recorder.dropped} dropped) into {', '.join(files)}")
     print(_format_summary(summary))
     if json_path:
         Path(json_path).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")

@@ -91,12 +91,14 @@ def wait_for_bus(
 
 
 @flushed_denormals()
-def run_service(config_path: str, init: str | None = None) -> int:
+def run_service(config_path: str, init: str | None = None, record: str | None = None) -> int:
     """Run until SIGTERM/SIGINT. Exit codes: 0 clean stop, 2 bad config or ``--init``, 3 Zenoh could not start.
 
     ``init`` (``--init``) overrides ``policy.init``: the model to start from without a checkpoint; one
     this config cannot use is refused before anything starts. A config with ``safety.disabled`` is
-    refused: every fault check runs on a wearer (replay and evaluation may disable some).
+    refused: every fault check runs on a wearer (replay and evaluation may disable some). ``record``
+    (``--record DIR``) records the session there, as ``recording.enabled`` does into
+    ``recording.directory`` (docs/recording.md).
     """
     config = _load(config_path)
     if config is None:
@@ -147,6 +149,10 @@ def run_service(config_path: str, init: str | None = None) -> int:
         outputs.close()
         session.close()
         return 0
+    if record is not None or config.recording.enabled:
+        from exo_daemon.recording.recorder import record_daemon
+
+        record_daemon(daemon, ingest, record, start=daemon.restore_status)
     log.info(
         "running at %.1f Hz; checkpoints in %s (restore: %s)",
         config.loop.rate_hz,
@@ -199,7 +205,10 @@ def replay_log(
     ``init`` (``--init``, lockstep only) overrides ``policy.init``: the model the replayed daemon starts
     from, checked before anything is read. A log that ended early is replayed as far as it goes, with
     a warning saying how far; with ``strict`` it is refused. Exit codes: 0 replayed, 2 refused.
+    A recorded session (``.mcap``) in lockstep is checked against its recorded decisions.
     """
+    if lockstep and log_path.endswith(".mcap"):  # a recorded session (docs/recording.md)
+        return _replay_session(log_path, config_path, json_path, init)
     config = _load(config_path)
     if config is None:
         return 2
@@ -291,6 +300,28 @@ def _replay_lockstep(
     }
     print(json.dumps(summary, indent=2))
     _warn_early(early)
+    if json_path:
+        Path(json_path).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+@flushed_denormals()
+def _replay_session(path: str, config_path: str | None, json_path: str | None, init: str | None) -> int:
+    """Lockstep replay of a recorded session (docs/recording.md); its own config unless ``--config``,
+    its own model unless ``--init``."""
+    from exo_daemon.recording.reader import RecordingError
+    from exo_daemon.recording.replay import replay_file
+
+    config = _load(config_path) if config_path else None
+    if config_path and config is None:
+        return 2
+    single_threaded_math()
+    try:
+        summary = replay_file(path, config, init)
+    except RecordingError as err:
+        print(f"exo-daemon: {err}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary, indent=2))
     if json_path:
         Path(json_path).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return 0
