@@ -356,56 +356,58 @@ def run_demo(
                 flush=True,
             )
 
-    timing = rig.run(on_tick=show)
-    daemon = rig.daemon
-    rate = rig.config.loop.rate_hz
-    changes = transition_metrics(
-        withheld["mode"], withheld["truth"], rate, withheld["contact"], stepless_indices(terrains)
-    )
-    summary = {
-        "ticks": daemon.counters.ticks,
-        "deadline_misses": int(daemon.loop.stats.misses),
-        "accuracy": _ratio(*scored["test"]),
-        "policy_accuracy_withheld": _ratio(*scored["policy_test"]),
-        "transition_latency_s_median": _round(changes["latency_s_median"]),
-        "withheld": {
-            "labels_until_s": round(train_until, 3),
-            "scored_from_s": round(scored_from, 3),
-            "ticks": scored["test"][1],
-            "majority_share": _ratio(
-                max(Counter(withheld["truth"]).values(), default=0), len(withheld["truth"])
-            ),
-            "changes": changes["n_changes"],
-            "changes_with_contacts": changes["n_changes_with_contacts"],
-            "by_second_contact": _round(changes["by_second_contact"]),
-            "false_switches_per_min_steady": _round(changes["false_switches_per_min_steady"]),
-            "false_switches_per_min_transition": _round(changes["false_switches_per_min_transition"]),
-            "switches": int(
-                sum(a != b for a, b in zip(withheld["mode"], withheld["mode"][1:], strict=False))
-            ),
-            "switches_at_contact": int(
-                sum(
-                    a != b and c
-                    for a, b, c in zip(
-                        withheld["mode"], withheld["mode"][1:], withheld["contact"][1:], strict=False
+    try:
+        timing = rig.run(on_tick=show)
+        daemon = rig.daemon
+        rate = rig.config.loop.rate_hz
+        changes = transition_metrics(
+            withheld["mode"], withheld["truth"], rate, withheld["contact"], stepless_indices(terrains)
+        )
+        summary = {
+            "ticks": daemon.counters.ticks,
+            "deadline_misses": int(daemon.loop.stats.misses),
+            "accuracy": _ratio(*scored["test"]),
+            "policy_accuracy_withheld": _ratio(*scored["policy_test"]),
+            "transition_latency_s_median": _round(changes["latency_s_median"]),
+            "withheld": {
+                "labels_until_s": round(train_until, 3),
+                "scored_from_s": round(scored_from, 3),
+                "ticks": scored["test"][1],
+                "majority_share": _ratio(
+                    max(Counter(withheld["truth"]).values(), default=0), len(withheld["truth"])
+                ),
+                "changes": changes["n_changes"],
+                "changes_with_contacts": changes["n_changes_with_contacts"],
+                "by_second_contact": _round(changes["by_second_contact"]),
+                "false_switches_per_min_steady": _round(changes["false_switches_per_min_steady"]),
+                "false_switches_per_min_transition": _round(changes["false_switches_per_min_transition"]),
+                "switches": int(
+                    sum(a != b for a, b in zip(withheld["mode"], withheld["mode"][1:], strict=False))
+                ),
+                "switches_at_contact": int(
+                    sum(
+                        a != b and c
+                        for a, b, c in zip(
+                            withheld["mode"], withheld["mode"][1:], withheld["contact"][1:], strict=False
+                        )
                     )
-                )
-            ),
-        },
-        "accuracy_while_labelled": _ratio(*scored["train"]),
-        "policy_prequential_accuracy": _ratio(*scored["policy"]),
-        "init": init,
-        "restore": daemon.restore_status,
-        "mode_samples_received": subscriber.received,
-        "mode_switches": daemon.counters.mode_switches,
-        "faults": dict(daemon.counters.faults_seen),
-        "learner_updates": pipe.learner_updates(),
-        "model_version": pipe.model_version(),
-        "warmup": warm,
-        "timing": timing,
-    }
-    subscriber.close()
-    rig.close()
+                ),
+            },
+            "accuracy_while_labelled": _ratio(*scored["train"]),
+            "policy_prequential_accuracy": _ratio(*scored["policy"]),
+            "init": init,
+            "restore": daemon.restore_status,
+            "mode_samples_received": subscriber.received,
+            "mode_switches": daemon.counters.mode_switches,
+            "faults": dict(daemon.counters.faults_seen),
+            "learner_updates": pipe.learner_updates(),
+            "model_version": pipe.model_version(),
+            "warmup": warm,
+            "timing": timing,
+        }
+    finally:  # the Zenoh sessions and the bus close whatever happened (their threads keep a process alive)
+        subscriber.close()
+        rig.close()
     if recorder is not None:
         files = [str(p) for p in recorder.files]
         summary["recording"] = {**recorder.status(), "files": files}

@@ -182,7 +182,9 @@ def balanced_accuracy(pred: ArrayLike, labels: ArrayLike, n_classes: int) -> flo
 def segments(labels: ArrayLike) -> tuple[IntArray, IntArray]:
     """Start and end (exclusive) of every maximal run of one label, in order, unlabelled runs included."""
     y = np.asarray(labels, dtype=np.int64).ravel()
-    starts = np.flatnonzero(np.r_[True, y[1:] != y[:-1]]) if y.size else np.zeros(0, dtype=np.int64)
+    if not y.size:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    starts = np.flatnonzero(np.r_[True, y[1:] != y[:-1]])
     return starts, np.r_[starts[1:], y.size].astype(np.int64)
 
 

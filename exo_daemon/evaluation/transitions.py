@@ -63,7 +63,7 @@ def scored_changes(
     """
     y = np.asarray(labels, dtype=np.int64).ravel()
     need = max(1, round(MIN_NEW_LABEL_S * rate_hz))
-    out = []
+    out: list[tuple[int, int]] = []
     for s, e in zip(*metrics.segments(y), strict=True):
         if s == 0 or y[s] == metrics.UNLABELED or y[s - 1] == metrics.UNLABELED or e - s < need:
             continue

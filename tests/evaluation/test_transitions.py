@@ -132,3 +132,8 @@ def test_recording_contacts_from_normalized_states() -> None:
         tr.transition_metrics([0, 1], [0], RATE, None)
     with pytest.raises(ValueError, match="contacts"):
         tr.transition_metrics([0, 1], [0, 1], RATE, [True])
+
+
+def test_nothing_scored_gives_no_change_and_no_rate() -> None:
+    m = tr.transition_metrics([], [], 33.0, [], ())
+    assert m["n_changes"] == 0 and m["changes"] == [] and np.isnan(m["false_switches_per_min_steady"])
