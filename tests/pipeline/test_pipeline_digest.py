@@ -32,9 +32,16 @@ from exo_daemon.runtime import flushed_denormals, single_threaded_math
 from exo_daemon.sample_set import SampleSet
 
 LOG = Path(__file__).parent / "data" / "walk_20s.blf"
+# (start, gate) -> digest. The "reference" gate is the one the digests were first computed with, on the
+# code before the tick was split into stages (threshold 0.6, 5 ticks, switching when due): it pins the
+# restructuring bit for bit. "packaged" is today's default gate (docs/method.md §7), which switches at a
+# foot contact and so publishes other decisions from the model.
+REFERENCE_GATE = {"confidence_threshold": 0.6, "switch_ticks": 5, "at_contact": False}
 DIGESTS = {
-    "untrained": "fa18dc593b2be1122a208909bab46def0610f902e7be7fff1585414a5f071ca5",
-    PAPER_MODEL: "64c11e831e53dcc0e1d091160306ab2c948ab52517f7a5895c5ba684df19276c",
+    ("untrained", "reference"): "fa18dc593b2be1122a208909bab46def0610f902e7be7fff1585414a5f071ca5",
+    (PAPER_MODEL, "reference"): "64c11e831e53dcc0e1d091160306ab2c948ab52517f7a5895c5ba684df19276c",
+    ("untrained", "packaged"): "fa18dc593b2be1122a208909bab46def0610f902e7be7fff1585414a5f071ca5",
+    (PAPER_MODEL, "packaged"): "d760f3abb85828c3985af70379046bf04c7be74d51a29fec72568b9418922d2b",
 }
 RERUN_TICKS = 33  # the last second, replayed by a pipeline restored from the final arrays
 
@@ -47,10 +54,13 @@ def _add_arrays(h: Any, arrays: dict[str, np.ndarray]) -> None:
 
 
 @flushed_denormals()
-def _replay_digest(init: str) -> tuple[str, dict[str, int]]:
+def _replay_digest(init: str, gate: str) -> tuple[str, dict[str, int]]:
     single_threaded_math()
     base = default_config()
-    config: Config = dataclasses.replace(base, policy=dataclasses.replace(base.policy, init=init))
+    decision = dataclasses.replace(base.decision, **REFERENCE_GATE) if gate == "reference" else base.decision
+    config: Config = dataclasses.replace(
+        base, policy=dataclasses.replace(base.policy, init=init), decision=decision
+    )
     ingest = LockstepIngest(lockstep(read_log(LOG), IngestCore(config), config.loop.rate_hz))
     clock = VirtualClock()
     daemon = Daemon(config, ingest, None, clock)
@@ -86,9 +96,10 @@ def _replay_digest(init: str) -> tuple[str, dict[str, int]]:
     return h.hexdigest(), counts
 
 
+@pytest.mark.parametrize("gate", ["reference", "packaged"])
 @pytest.mark.parametrize("init", ["untrained", PAPER_MODEL])
-def test_a_lockstep_replay_of_a_committed_log_is_bit_identical(init: str) -> None:
-    digest, counts = _replay_digest("" if init == "untrained" else init)
+def test_a_lockstep_replay_of_a_committed_log_is_bit_identical(init: str, gate: str) -> None:
+    digest, counts = _replay_digest("" if init == "untrained" else init, gate)
     # the run exercises what the digest is meant to pin: labelled ticks, Adam steps and int8 rebuilds
     assert counts["ticks"] == 660 and counts["updates"] > 0 and counts["builds"] > 0, counts
-    assert digest == DIGESTS[init], f"{init}: {digest} ({counts})"
+    assert digest == DIGESTS[init, gate], f"{init}, {gate} gate: {digest} ({counts})"
