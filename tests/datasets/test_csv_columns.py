@@ -20,12 +20,12 @@ FILES = {"01": ("01",), "03": ("14",)}  # short files; 03's gyros are on the cor
 
 
 @pytest.fixture(scope="module")
-def hugadb_slice(hugadb_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def hugadb_slice(hugadb_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("hugadb")
     for pid, sessions in FILES.items():
         for s in sessions:
-            shutil.copy(hugadb_root / f"HuGaDB_v1_various_{pid}_{s}.txt", root)
-    shutil.copy(hugadb_root / h.DEFECT_LIST_NAME, root)
+            shutil.copy(hugadb_dir / f"HuGaDB_v1_various_{pid}_{s}.txt", root)
+    shutil.copy(hugadb_dir / h.DEFECT_LIST_NAME, root)
     return root
 
 
