@@ -22,8 +22,9 @@ class Clock(Protocol):
         """Seconds on a monotonic scale (arbitrary origin)."""
         ...
 
-    def sleep_until(self, t: float) -> None:
-        """Return at (or as soon as possible after) time ``t``; return at once if ``t`` is past."""
+    def sleep_until(self, t: float, precise: bool = True) -> None:
+        """Return at (or as soon as possible after) time ``t``; return at once if ``t`` is past.
+        ``precise=False``: a wait whose end need not be sharp (no busy wait)."""
         ...
 
 
@@ -31,7 +32,7 @@ class RealClock:
     """``time.monotonic`` with sleeps to an absolute deadline; the final ``spin_s`` is a busy wait.
 
     The spin trades a little CPU (0.2 ms of 30.3 ms ≈ 0.7 %) for lower start jitter; ``spin_s=0``
-    disables it. The benchmark in the report measured both.
+    disables it, and so does ``precise=False`` for one wait (the loop's wait for its prepare step).
     """
 
     def __init__(self, spin_s: float = DEFAULT_SPIN_S) -> None:
@@ -42,10 +43,11 @@ class RealClock:
     def now(self) -> float:
         return time.monotonic()
 
-    def sleep_until(self, t: float) -> None:
+    def sleep_until(self, t: float, precise: bool = True) -> None:
+        spin = self.spin_s if precise else 0.0
         remaining = t - time.monotonic()
-        if remaining > self.spin_s:
-            time.sleep(remaining - self.spin_s)
+        if remaining > spin:
+            time.sleep(remaining - spin)
         while time.monotonic() < t:
             pass
 
@@ -59,7 +61,7 @@ class VirtualClock:
     def now(self) -> float:
         return self._t
 
-    def sleep_until(self, t: float) -> None:
+    def sleep_until(self, t: float, precise: bool = True) -> None:
         if t > self._t:
             self._t = float(t)
 

@@ -149,7 +149,7 @@ class FixedRateLoop:
         scheduled = self._scheduled(self._period_index)
         if prepare is not None:
             if self.clock.now() < scheduled - prepare_s:
-                self.clock.sleep_until(scheduled - prepare_s)
+                self.clock.sleep_until(scheduled - prepare_s, precise=False)
             prepare()
         self.clock.sleep_until(scheduled)
         self._tick_start = self.clock.now()

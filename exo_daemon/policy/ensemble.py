@@ -5,7 +5,7 @@ Member m is the net built from the seeds + m × :data:`MEMBER_SEED_STRIDE`; the 
 are the mean of its members' softmax outputs (one member: its own). Each member has a CLEAR learner
 (:class:`.learner.ContinualLearner`) and the int8 build the daemon decides with, rebuilt every
 ``learner.requantize_every`` Adam steps (:meth:`PolicyEnsemble.requantize`). The members' builds run
-side by side (:class:`.int8.Int8Ensemble`), each member's logits bit for bit its own.
+side by side (:class:`Int8Ensemble`), each member's logits bit for bit its own.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from exo_daemon.state.arrays import Arrays
 from .int8 import Int8Policy
 from .learner import ContinualLearner
 from .nets import WINDOWED_KINDS, PolicyNet, build_net
-from .quantize import CalibrationRun, Rows
+from .quantize import CODES, CalibrationRun, Rows
 
 FloatArray = NDArray[np.float64]
 #: Rows of one calibration pass per int8 build (docs/method.md §4).
@@ -36,14 +36,26 @@ MEMBER_SEED_STRIDE = 1000
 
 
 class Int8Ensemble:
-    """The K int8 builds of one net (an ensemble's members, docs/method.md §4); one thread owns it."""
+    """The K int8 builds of one net (an ensemble's members, docs/method.md §4), run side by side: eqs.
+    (1)-(4) of :mod:`.quantize` on ``[K, ·]`` stacks of the members' codes, one batched product per layer
+    instead of K. Every sum is of integers below 2^53, exact in any order, so each member's logits are
+    its own :meth:`Int8Policy.logits` bit for bit. It exists for the CPU share of the real-time loop
+    (docs/method.md §8): the decision, and its warm-up, cost one net's Python overhead instead of K's.
+    One thread owns it: :meth:`swap` between ticks, never during :meth:`logits`."""
 
-    __slots__ = ("members",)
+    __slots__ = ("_b", "_dequant", "_grids", "_m", "_w", "members")
 
     def __init__(self, members: Sequence[Int8Policy]) -> None:  # builds of one net, else ValueError
         for m in members:
             self._check(m, members[0])
         self.members = list(members)
+        layers = [[m.layers[i] for m in members] for i in range(len(members[0].layers))]
+        self._w = [np.stack([la.w for la in each]) for each in layers]  # [K, out, in], exact integers
+        self._b = [np.stack([la.b for la in each]) for each in layers]  # [K, out]
+        self._m = [np.stack([la.m for la in each]) for each in layers[:-1]]  # hidden: M·2^−sh [K, out]
+        self._dequant = np.stack([m.dequant for m in members])
+        self._grids = [(np.stack([m.grids[j][0] for m in members]),  # 1/s [K, n], then k + ½ [K, 1]
+                        np.array([[m.grids[j][1] + 0.5] for m in members])) for j in (0, 1)]  # fmt: skip
 
     @staticmethod
     def _check(a: Int8Policy, b: Int8Policy) -> None:
@@ -54,11 +66,29 @@ class Int8Ensemble:
     def swap(self, member: int, build: Int8Policy) -> None:
         """Member ``member`` decides with ``build`` from now on (a build of the same net, else ValueError)."""
         self._check(build, self.members[0])
+        for i, layer in enumerate(build.layers):
+            self._w[i][member], self._b[i][member] = layer.w, layer.b
+            if i < len(self._m):
+                self._m[i][member] = layer.m
+        self._dequant[member] = build.dequant
+        for j, (inv, half) in enumerate(self._grids):
+            inv[member], half[member] = build.grids[j][0], build.grids[j][1] + 0.5
         self.members[member] = build
 
     def logits(self, signals: Rows, predictions: Rows) -> NDArray[np.float32]:
         """float32 logits ``[K, n_terrains]`` of one sample, one row per member (checks as one's)."""
-        return np.stack([m.logits(signals, predictions) for m in self.members])
+        first = self.members[0]
+        sig, pred = first.checked(signals, predictions, batch=False)
+        (inv_s, half_s), (inv_p, half_p) = self._grids
+        x = np.clip(np.floor(sig * inv_s + half_s), 0, CODES)  # eq. (1), one row per member
+        for i, (w, b) in enumerate(zip(self._w, self._b, strict=True)):
+            if i == first.pred_layer:
+                x = np.concatenate((x, np.clip(np.floor(pred * inv_p + half_p), 0, CODES)), axis=1)
+            acc = np.matmul(w, x[:, :, None])[:, :, 0] + b  # eq. (2)
+            if i == len(self._m):
+                return np.multiply(acc, self._dequant, dtype=np.float32)  # eq. (4)
+            x = np.clip(np.floor(acc * self._m[i] + 0.5), 0, CODES)  # eq. (3)
+        raise AssertionError("unreachable: the last layer has no multiplier")
 
 
 def member_name(net: str, member: int) -> str:

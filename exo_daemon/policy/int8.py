@@ -17,18 +17,21 @@ class Int8Policy:
     """An int8-quantized policy net, immutable (the daemon swaps builds by reference); build with
     :meth:`from_float`, or load :meth:`state_arrays`."""
 
-    __slots__ = ("_arrays", "_frozen", "_grids", "calibration", "dequant", "kind", "layers", "n_predictions",
+    __slots__ = ("_arrays", "_frozen", "calibration", "dequant", "grids", "kind", "layers", "n_predictions",
                  "n_signals", "n_terrains", "pred_layer")  # fmt: skip
 
-    def __init__(self, arrays: ArrayDict, calibration: Calibration | None = None) -> None:
-        """Load the arrays of :meth:`state_arrays` (e.g. from a file), checked: ValueError on a malformed
-        set. ``calibration`` (a build's) lets :meth:`requantized` rebuild."""
-        arrays = {k: read_only(np.array(v)) for k, v in arrays.items()}  # copies: the caller's stay theirs
+    def __init__(
+        self, arrays: ArrayDict, built: tuple[Layer, ...] = (), calibration: Calibration | None = None
+    ) -> None:
+        """Load the arrays of :meth:`state_arrays` (e.g. from a file), checked, copied: ValueError on a
+        malformed set. ``built``: their layers, fresh from :func:`.quantize.quantize` (neither copied nor
+        checked again). ``calibration`` (a build's) lets :meth:`requantized` rebuild."""
+        arrays = {k: read_only(v if built else np.array(v)) for k, v in arrays.items()}
         try:
             kind_i, n_s, n_p, n_t, n_layers, join = (int(v) for v in arrays["meta"])
             offsets = [int(v) for v in arrays["input_offsets"]]
             steps = [np.asarray(arrays[f"{k}/step"], dtype=np.float64) for k in ("signals", "predictions")]
-            layers = [self._layer(arrays, i, i < n_layers - 1) for i in range(n_layers)]
+            layers = built or [self._layer(arrays, i, i < n_layers - 1) for i in range(n_layers)]
             dequant = arrays[f"layer{n_layers - 1}/dequant"]
         except (KeyError, TypeError, IndexError) as err:
             raise ValueError(f"int8 policy arrays are incomplete or malformed: {err!r}") from None
@@ -46,7 +49,7 @@ class Int8Policy:
             raise ValueError(f"the last layer must have {n_t} outputs and a float32 [{n_t}] dequant scale")
         self._arrays, self.calibration = arrays, calibration
         self.layers, self.dequant = tuple(layers), dequant
-        self._grids = tuple((read_only(1.0 / s), k) for s, k in zip(steps, offsets, strict=True))
+        self.grids = tuple((read_only(1.0 / s), k) for s, k in zip(steps, offsets, strict=True))
         self.kind, self.n_signals, self.n_predictions, self.n_terrains = NET_KINDS[kind_i], n_s, n_p, n_t
         self.pred_layer, self._frozen = join, True
 
@@ -69,19 +72,19 @@ class Int8Policy:
     def from_float(cls, net: PolicyNet, calib_signals: Rows, calib_predictions: Rows) -> Int8Policy:
         """``net`` on grids calibrated on the rows (the replay buffer)."""
         cal = build.calibrate(net, calib_signals, calib_predictions)
-        return cls(build.quantize(net, cal), cal)
+        return cls(*build.quantize(net, cal), cal)
 
     def requantized(self, net: PolicyNet, calibration: Calibration | None = None) -> Int8Policy:
         """``net``'s weights on this build's grids or a newer ``calibration`` (no pass over data)."""
         if (cal := calibration if calibration is not None else self.calibration) is None:
             raise ValueError("this int8 policy carries no calibration (loaded from arrays): use from_float")
-        return type(self)(build.quantize(net, cal), cal)
+        return type(self)(*build.quantize(net, cal), cal)
 
     def state_arrays(self) -> ArrayDict:
         """All quantized parameters and grids as plain arrays (copies; int8 weights, int32 biases)."""
         return {k: v.copy() for k, v in self._arrays.items()}
 
-    def _checked(self, signals: Rows, predictions: Rows, batch: bool) -> tuple[Rows, Rows]:
+    def checked(self, signals: Rows, predictions: Rows, batch: bool) -> tuple[Rows, Rows]:
         """The inputs, if of this net's shapes (one sample, or ``batch``: as many rows of each) and finite."""
         sig, pred = build.check_rows(signals, predictions, self.n_signals, self.n_predictions, batch)
         if not (np.isfinite(sig).all() and np.isfinite(pred).all()):
@@ -90,8 +93,8 @@ class Int8Policy:
 
     def logits(self, signals: Rows, predictions: Rows) -> NDArray[np.float32]:
         """float32 logits of one sample, eqs. (1)-(4) in float64; ValueError on a bad shape or value."""
-        sig, pred = self._checked(signals, predictions, batch=False)
-        (inv_s, k_s), (inv_p, k_p) = self._grids
+        sig, pred = self.checked(signals, predictions, batch=False)
+        (inv_s, k_s), (inv_p, k_p) = self.grids
         x = build.input_codes(sig, inv_s, k_s)
         for i, layer in enumerate(self.layers):
             x = np.concatenate((x, build.input_codes(pred, inv_p, k_p))) if i == self.pred_layer else x
@@ -103,9 +106,9 @@ class Int8Policy:
     def int8_activations_batch(self, signals: Rows, predictions: Rows
                                ) -> tuple[list[NDArray[np.int8]], NDArray[np.int32]]:  # fmt: skip
         """The literal int8/int32 scheme on N samples: each layer's int8 input and the last accumulator."""
-        rows = self._checked(signals, predictions, batch=True)
+        rows = self.checked(signals, predictions, batch=True)
         q_sig, q_pred = ((build.input_codes(v.astype(np.float64), inv, k) - 128).astype(np.int8)
-                         for v, (inv, k) in zip(rows, self._grids, strict=True))  # fmt: skip
+                         for v, (inv, k) in zip(rows, self.grids, strict=True))  # fmt: skip
         x, inputs = q_sig, []
         for i, layer in enumerate(self.layers):
             inputs.append(x := np.concatenate((x, q_pred), axis=1) if i == self.pred_layer else x)

@@ -252,9 +252,9 @@ class CalibrationRun:
         yield Calibration(self.kind, (s_k, p_k), s_step, p_step, tuple(hidden), tuple(means), tuple(codes))
 
 
-def quantize(net: PolicyNet, cal: Calibration) -> ArrayDict:
-    """The int8 arrays of ``net``'s current weights on ``cal``, eqs. (6)-(8) (the format
-    :class:`.int8.Int8Policy` reads); ValueError unless ``net`` is of ``cal``'s kind and shapes."""
+def quantize(net: PolicyNet, cal: Calibration) -> tuple[ArrayDict, tuple[Layer, ...]]:
+    """The int8 arrays of ``net``'s weights on ``cal``, eqs. (6)-(8) (the format :class:`.int8.Int8Policy`
+    reads), and their checked layers; ValueError unless ``net`` is of ``cal``'s kind and shapes."""
     join, mods, steps = prediction_layer(net), net.linear_layers(), [cal.signal_step, *cal.hidden_steps]
     if join >= 0:
         steps[join] = np.concatenate((steps[join], cal.prediction_step))
@@ -263,12 +263,12 @@ def quantize(net: PolicyNet, cal: Calibration) -> ArrayDict:
     meta = [NET_KINDS.index(net.kind), net.n_signals, net.n_predictions, net.n_terrains, len(mods), join]
     arrays: ArrayDict = {"meta": np.array(meta, dtype=np.int64), "input_offsets": np.array(cal.offsets),
                          "signals/step": cal.signal_step.copy(), "predictions/step": cal.prediction_step.copy()}  # fmt: skip
-    for i, (w, b) in enumerate(_weights(net)):
-        at = f"layer{i}/"
-        la = _layer(w, b, steps[i], cal.mean_inputs[i], cal.mean_codes[i], (*cal.hidden_steps, None)[i])
+    layers = tuple(_layer(w, b, steps[i], cal.mean_inputs[i], cal.mean_codes[i], (*cal.hidden_steps, None)[i])
+                   for i, (w, b) in enumerate(_weights(net)))  # fmt: skip
+    for at, la in ((f"layer{i}/", la) for i, la in enumerate(layers)):
         arrays |= {f"{at}weight_q": la.weight_q, f"{at}bias_q": la.bias_q, f"{at}acc_scale": la.acc_scale}
         if la.multiplier is None:
             arrays[f"{at}dequant"] = la.acc_scale.astype(np.float32)
         else:
             arrays[f"{at}multiplier"], arrays[f"{at}shift"] = la.multiplier, np.array([la.shift])
-    return arrays
+    return arrays, layers

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -161,6 +162,31 @@ def test_real_clock_never_returns_before_the_deadline() -> None:
         assert clock.now() >= target
     with pytest.raises(ValueError, match="spin_s"):
         RealClock(spin_s=-1.0)
+
+
+def test_only_a_precise_wait_spins_and_the_prepare_wait_is_not_one() -> None:
+    """The busy wait (``spin_s``) is CPU time: a wait with ``precise=False`` (the loop's wait for its
+    prepare step) sleeps instead. 9 ms of spin against a thread-CPU figure of a sleep."""
+    clock = RealClock(spin_s=0.009)
+    used = {}
+    for precise in (True, False):
+        t0 = time.thread_time()
+        target = clock.now() + 0.03
+        clock.sleep_until(target, precise=precise)
+        assert clock.now() >= target
+        used[precise] = time.thread_time() - t0
+    assert used[True] > 0.006 and used[False] < 0.003, used
+    calls: list[bool] = []
+
+    class Recording(VirtualClock):
+        def sleep_until(self, t: float, precise: bool = True) -> None:
+            calls.append(precise)
+            super().sleep_until(t, precise)
+
+    FixedRateLoop(Recording(), 10.0).run(lambda i, t: None, n_ticks=3, prepare=lambda: None, prepare_s=0.002)
+    # the first deadline is now (its prepare step runs at once); then per tick the prepare step's wait
+    # and the deadline's
+    assert calls == [True, False, True, False, True]
 
 
 def test_prepare_runs_its_lead_before_each_deadline_and_at_once_when_that_is_past() -> None:

@@ -105,7 +105,7 @@ def test_builds_advance_one_step_and_swap_in_the_finished_calibration(
                 )
                 for a, b in pairs:
                     np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
-                _assert_same_int8(unit.int8, Int8Policy(quantize.quantize(unit.net, want), want))
+                _assert_same_int8(unit.int8, Int8Policy(*quantize.quantize(unit.net, want), want))
                 checked += 1
     assert len(one_shot) == 1 and one_shot[0][0] == 0  # the first build only (on its few rows)
     rows = config.learner.calibration_samples

@@ -66,7 +66,7 @@ def _assert_same(got: Calibration, want: Calibration) -> None:
 
 def _assert_same_arrays(net: PolicyNet, got: Calibration, want: Calibration) -> bool:
     """The int8 arrays of ``net`` on both: integers equal, floats to tolerance; True if bit for bit."""
-    qa, qb = quantize(net, got), quantize(net, want)
+    qa, qb = quantize(net, got)[0], quantize(net, want)[0]
     assert qa.keys() == qb.keys()
     for k in qa:
         assert qa[k].dtype == qb[k].dtype, k

@@ -80,7 +80,7 @@ def test_int8_rebuilds_of_a_fixed_layer_net_are_fresh_quantizations() -> None:
     np.testing.assert_array_equal(again.layers[0].weight_q, built.layers[0].weight_q)
     assert not np.array_equal(again.layers[1].weight_q, built.layers[1].weight_q)
     unfixed = built.requantized(net)
-    expected = quantize(net, cal)
+    expected = quantize(net, cal)[0]
     for build in (again, unfixed):
         got = build.state_arrays()
         assert sorted(got) == sorted(expected)
@@ -89,15 +89,15 @@ def test_int8_rebuilds_of_a_fixed_layer_net_are_fresh_quantizations() -> None:
     with torch.no_grad():  # layer 0 changed after all: quantized again, not taken over
         net.linear_layers()[0].weight[0, 0] += 0.25
     moved = again.requantized(net).state_arrays()
-    fresh = quantize(net, cal)
+    fresh = quantize(net, cal)[0]
     assert not np.array_equal(moved["layer0/weight_q"], got["layer0/weight_q"])
     assert all(np.array_equal(moved[k], v) for k, v in fresh.items())
     _feed(lrn, 10, seed=7)
     cal2 = calibrate(net, *lrn.calibration_arrays(200))
     newer = again.requantized(net, cal2)  # another calibration: every layer on its grids
     assert not np.array_equal(newer.state_arrays()["layer0/bias_q"], moved["layer0/bias_q"])
-    assert all(np.array_equal(newer.state_arrays()[k], v) for k, v in quantize(net, cal2).items())
+    assert all(np.array_equal(newer.state_arrays()[k], v) for k, v in quantize(net, cal2)[0].items())
     x = rows[0][:20]
     p = rows[1][:20]
-    assert all(np.array_equal(newer.logits(x[i], p[i]), Int8Policy(quantize(net, cal2)).logits(x[i], p[i]))
+    assert all(np.array_equal(newer.logits(x[i], p[i]), Int8Policy(quantize(net, cal2)[0]).logits(x[i], p[i]))
                for i in range(20))  # fmt: skip
