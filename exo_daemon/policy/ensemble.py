@@ -263,7 +263,7 @@ class PolicyEnsemble:
                     rows = (buf.signals[:n], buf.predictions[:n])
                     run = unit.recalibration = CalibrationRun(unit.net, *rows, CALIBRATION_CHUNK)
                 cal = run.advance()  # a new Calibration when it finishes
-            unit.int8 = unit.int8.requantized(unit.net, cal)
+            unit.int8 = unit.int8.requantized(unit.net, cal, keep=fixed)  # fixed layers: as they were
         unit.version += 1
         if len(self.keys) > 1:  # now, while learning, rather than in the next tick's decision
             self.stack()

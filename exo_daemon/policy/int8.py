@@ -55,9 +55,8 @@ class Int8Policy:
 
     @staticmethod
     def _layer(arrays: ArrayDict, i: int, hidden: bool) -> Layer:
-        at = f"layer{i}/"
-        w, bias, scale = (arrays[at + name] for name in ("weight_q", "bias_q", "acc_scale"))
-        mult, shift = (arrays[f"{at}multiplier"], int(arrays[f"{at}shift"][0])) if hidden else (None, 0)
+        w, bias, scale = (arrays[f"layer{i}/{name}"] for name in ("weight_q", "bias_q", "acc_scale"))
+        mult, shift = (arrays[f"layer{i}/multiplier"], int(arrays[f"layer{i}/shift"][0])) if hidden else (None, 0)  # fmt: skip
         try:
             return Layer(w, bias, scale, mult, shift)
         except ValueError as err:
@@ -74,11 +73,12 @@ class Int8Policy:
         cal = build.calibrate(net, calib_signals, calib_predictions)
         return cls(*build.quantize(net, cal), cal)
 
-    def requantized(self, net: PolicyNet, calibration: Calibration | None = None) -> Int8Policy:
-        """``net``'s weights on this build's grids or a newer ``calibration`` (no pass over data)."""
+    def requantized(self, net: PolicyNet, calibration: Calibration | None = None, keep: int = 0) -> Int8Policy:  # fmt: skip
+        """``net``'s weights on this build's grids or a newer ``calibration`` (no pass over data). On these
+        grids the first ``keep`` layers are this build's (the caller's word that their weights are too)."""
         if (cal := calibration if calibration is not None else self.calibration) is None:
             raise ValueError("this int8 policy carries no calibration (loaded from arrays): use from_float")
-        return type(self)(*build.quantize(net, cal), cal)
+        return type(self)(*build.quantize(net, cal, self.layers[:keep] if cal is self.calibration else ()), cal)  # fmt: skip
 
     def state_arrays(self) -> ArrayDict:
         """All quantized parameters and grids as plain arrays (copies; int8 weights, int32 biases)."""

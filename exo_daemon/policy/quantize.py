@@ -252,9 +252,9 @@ class CalibrationRun:
         yield Calibration(self.kind, (s_k, p_k), s_step, p_step, tuple(hidden), tuple(means), tuple(codes))
 
 
-def quantize(net: PolicyNet, cal: Calibration) -> tuple[ArrayDict, tuple[Layer, ...]]:
+def quantize(net: PolicyNet, cal: Calibration, kept: tuple[Layer, ...] = ()) -> tuple[ArrayDict, tuple[Layer, ...]]:  # fmt: skip
     """The int8 arrays of ``net``'s weights on ``cal``, eqs. (6)-(8) (the format :class:`.int8.Int8Policy`
-    reads), and their checked layers; ValueError unless ``net`` is of ``cal``'s kind and shapes."""
+    reads), and their checked layers, the first ``kept`` as given; ValueError unless of ``cal``'s shapes."""
     join, mods, steps = prediction_layer(net), net.linear_layers(), [cal.signal_step, *cal.hidden_steps]
     if join >= 0:
         steps[join] = np.concatenate((steps[join], cal.prediction_step))
@@ -263,8 +263,8 @@ def quantize(net: PolicyNet, cal: Calibration) -> tuple[ArrayDict, tuple[Layer, 
     meta = [NET_KINDS.index(net.kind), net.n_signals, net.n_predictions, net.n_terrains, len(mods), join]
     arrays: ArrayDict = {"meta": np.array(meta, dtype=np.int64), "input_offsets": np.array(cal.offsets),
                          "signals/step": cal.signal_step.copy(), "predictions/step": cal.prediction_step.copy()}  # fmt: skip
-    layers = tuple(_layer(w, b, steps[i], cal.mean_inputs[i], cal.mean_codes[i], (*cal.hidden_steps, None)[i])
-                   for i, (w, b) in enumerate(_weights(net)))  # fmt: skip
+    layers = (*kept, *(_layer(w, b, steps[i], cal.mean_inputs[i], cal.mean_codes[i], (*cal.hidden_steps, None)[i])
+                       for i, (w, b) in enumerate(_weights(net)) if i >= len(kept)))  # fmt: skip
     for at, la in ((f"layer{i}/", la) for i, la in enumerate(layers)):
         arrays |= {f"{at}weight_q": la.weight_q, f"{at}bias_q": la.bias_q, f"{at}acc_scale": la.acc_scale}
         if la.multiplier is None:

@@ -164,18 +164,26 @@ def test_real_clock_never_returns_before_the_deadline() -> None:
         RealClock(spin_s=-1.0)
 
 
-def test_only_a_precise_wait_spins_and_the_prepare_wait_is_not_one() -> None:
+def test_only_a_precise_wait_spins_and_the_prepare_wait_is_not_one(monkeypatch: pytest.MonkeyPatch) -> None:
     """The busy wait (``spin_s``) is CPU time: a wait with ``precise=False`` (the loop's wait for its
-    prepare step) sleeps instead. 9 ms of spin against a thread-CPU figure of a sleep."""
+    prepare step) sleeps the whole way instead. On a fake monotonic clock that ``time.sleep`` moves."""
+    now = [100.0]
+    slept: list[float] = []
+
+    def sleep(s: float) -> None:
+        slept.append(s)
+        now[0] += s
+
+    def monotonic() -> float:
+        now[0] += 1e-6  # reading the clock takes a microsecond
+        return now[0]
+
+    monkeypatch.setattr(time, "monotonic", monotonic)
+    monkeypatch.setattr(time, "sleep", sleep)
     clock = RealClock(spin_s=0.009)
-    used = {}
     for precise in (True, False):
-        t0 = time.thread_time()
-        target = clock.now() + 0.03
-        clock.sleep_until(target, precise=precise)
-        assert clock.now() >= target
-        used[precise] = time.thread_time() - t0
-    assert used[True] > 0.006 and used[False] < 0.003, used
+        clock.sleep_until(now[0] + 0.03, precise=precise)
+    assert slept == [pytest.approx(0.021, abs=1e-4), pytest.approx(0.03, abs=1e-4)]  # a 9 ms spin, then none
     calls: list[bool] = []
 
     class Recording(VirtualClock):

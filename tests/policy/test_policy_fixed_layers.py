@@ -80,8 +80,10 @@ def test_int8_rebuilds_of_a_fixed_layer_net_are_fresh_quantizations() -> None:
     np.testing.assert_array_equal(again.layers[0].weight_q, built.layers[0].weight_q)
     assert not np.array_equal(again.layers[1].weight_q, built.layers[1].weight_q)
     unfixed = built.requantized(net)
+    kept = built.requantized(net, keep=1)  # the ensemble's rebuild of a fixed-layer net
+    assert kept.layers[0] is built.layers[0] and kept.layers[1] is not built.layers[1]
     expected = quantize(net, cal)[0]
-    for build in (again, unfixed):
+    for build in (again, unfixed, kept):
         got = build.state_arrays()
         assert sorted(got) == sorted(expected)
         assert all(np.array_equal(got[k], v) and got[k].dtype == v.dtype for k, v in expected.items())
@@ -94,7 +96,7 @@ def test_int8_rebuilds_of_a_fixed_layer_net_are_fresh_quantizations() -> None:
     assert all(np.array_equal(moved[k], v) for k, v in fresh.items())
     _feed(lrn, 10, seed=7)
     cal2 = calibrate(net, *lrn.calibration_arrays(200))
-    newer = again.requantized(net, cal2)  # another calibration: every layer on its grids
+    newer = again.requantized(net, cal2, keep=1)  # another calibration: every layer on its grids
     assert not np.array_equal(newer.state_arrays()["layer0/bias_q"], moved["layer0/bias_q"])
     assert all(np.array_equal(newer.state_arrays()[k], v) for k, v in quantize(net, cal2)[0].items())
     x = rows[0][:20]
