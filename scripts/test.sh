@@ -2,8 +2,9 @@
 # The whole test suite, from a fresh clone: set-up, then pytest (the vcan tests boot a VM when the
 # kernel has no vcan; see tests/vcan/). EXO_SETUP_DONE=1 skips the set-up (.ci/run has just run it).
 # --quick: the developer's loop (about 4 min on 2 cores): leaves out the tests marked `long` (the two
-# VMs, the browser), runs the fuzzers and the kill test with fewer examples and kills (EXO_QUICK=1),
-# and spreads the tests over one pytest-xdist worker per core (EXO_TEST_WORKERS overrides the count).
+# VMs, the browser, the documented demo run), runs the fuzzers and the kill test with fewer examples
+# and kills (EXO_QUICK=1), and spreads the tests over one pytest-xdist worker per core
+# (EXO_TEST_WORKERS overrides the count).
 # The full run stays in one process, so its real-time tests have a core to themselves.
 set -euo pipefail
 cd "$(dirname "$0")/.."

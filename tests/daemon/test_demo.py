@@ -54,6 +54,7 @@ def test_demo_runs_the_loop_and_a_subscriber_receives_every_mode(
     assert "false switches per minute" in printed and "second foot contact" in printed
 
 
+@pytest.mark.long  # the documented run is 1 min 37 s of real time: CI runs it, --quick leaves it out
 def test_the_documented_demo_run_reaches_its_figures(tmp_path: Path) -> None:
     doc = json.loads(DOCUMENTED.read_text(encoding="utf-8"))
     out = tmp_path / "demo.json"
