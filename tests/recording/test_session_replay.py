@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -16,10 +17,11 @@ from exo_daemon.recording.replay import replay_file
 
 
 def test_lockstep_replay_reproduces_the_recorded_decisions_bit_for_bit(
-    demo_recording: tuple[dict[str, Any], Path], tmp_path: Path
+    demo_recording: tuple[dict[str, Any], Path], tmp_path: Path, exo_cli: Callable[..., Any]
 ) -> None:
-    out = tmp_path / "replay.json"
-    assert cli.main(["replay", str(demo_recording[1]), "--lockstep", "--json", str(out)]) == 0
+    out = tmp_path / "replay.json"  # in a fresh interpreter, as the recording was made (conftest.py)
+    run = exo_cli("replay", str(demo_recording[1]), "--lockstep", "--json", str(out))
+    assert run.returncode == 0, run.stderr[-2000:]
     r = json.loads(out.read_text(encoding="utf-8"))
     live = demo_recording[0]
     assert r["ticks"] == live["ticks"] > 100
