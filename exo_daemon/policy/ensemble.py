@@ -64,9 +64,13 @@ class Int8Ensemble:
             raise ValueError("an ensemble's members must be int8 builds of one net")
 
     def swap(self, member: int, build: Int8Policy) -> None:
-        """Member ``member`` decides with ``build`` from now on (a build of the same net, else ValueError)."""
+        """Member ``member`` decides with ``build`` from now on (a build of the same net, else ValueError).
+        A layer the build took over from the one before (:meth:`Int8Policy.requantized` ``keep``) is
+        stacked already and is not copied again."""
         self._check(build, self.members[0])
-        for i, layer in enumerate(build.layers):
+        for i, (layer, old) in enumerate(zip(build.layers, self.members[member].layers, strict=True)):
+            if layer is old:
+                continue
             self._w[i][member], self._b[i][member] = layer.w, layer.b
             if i < len(self._m):
                 self._m[i][member] = layer.m
