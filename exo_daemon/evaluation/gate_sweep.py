@@ -9,6 +9,7 @@ the daemon's own gate) and scored by :func:`score_candidate` (accuracy at the ch
 
     python -m exo_daemon.evaluation.gate_sweep record --dataset hugadb --test 02 --train 01,03,04 --out F.npz
     python -m exo_daemon.evaluation.gate_sweep sweep F.npz [G.npz ...]
+    python -m exo_daemon.evaluation.gate_sweep smoothing F.npz [G.npz ...]   # "Smoothing the votes"
 """
 
 from __future__ import annotations
@@ -117,6 +118,62 @@ def score_candidate(
     }
 
 
+#: The vote smoothings of selection.md, "Smoothing the votes before the gate" (EMA time constants, s).
+SMOOTHINGS: tuple[str, ...] = ("none", "ema:0.1", "ema:0.2", "ema:0.35", "step")
+SMOOTHING_GRID: dict[str, tuple[Any, ...]] = {
+    "confidence_threshold": (0.5, 0.6, 0.7),
+    "switch_ticks": (1, 3, 5),
+    "min_dwell_s": (0.5, 1.0),
+}
+STEP_MAX_S = 1.0  # the "step" smoothing's mean covers at most this much
+
+
+def smoothed(stream: Mapping[str, NDArray[Any]], kind: str) -> NDArray[np.float64]:
+    """The stream's probabilities smoothed: ``ema:TAU`` (p̄ ← p̄ + a(p − p̄), a = 1 − e^(−1/(rate·τ))),
+    ``step`` (the mean since the last foot contact, at most :data:`STEP_MAX_S`; unchanged without
+    contacts) or ``none``."""
+    p = np.asarray(stream["probs"], dtype=np.float64)
+    rate = float(stream["rate_hz"])
+    out = p.copy()
+    if kind.startswith("ema:"):
+        a = 1.0 - math.exp(-1.0 / (rate * float(kind[4:])))
+        for i in range(1, p.shape[0]):
+            out[i] = out[i - 1] + a * (p[i] - out[i - 1])
+    elif kind == "step" and bool(stream["has_contacts"]):
+        cum = np.concatenate([np.zeros((1, p.shape[1])), np.cumsum(p, axis=0)])
+        n, start, contacts = round(STEP_MAX_S * rate), 0, np.asarray(stream["contacts"], dtype=bool)
+        for i in range(p.shape[0]):
+            lo = max(start, i - n + 1)
+            out[i] = (cum[i + 1] - cum[lo]) / (i + 1 - lo)
+            if contacts[i]:
+                start = i  # the next step's mean starts at this contact
+    elif kind not in ("none", "step"):
+        raise ValueError(f"unknown smoothing {kind!r}; known: {', '.join(SMOOTHINGS)}")
+    return out
+
+
+def smoothing_sweep(streams: Mapping[str, Mapping[str, NDArray[Any]]]) -> list[dict[str, Any]]:
+    """Every :data:`SMOOTHINGS` × :data:`SMOOTHING_GRID` candidate over the packaged gate, per fold and
+    as means; row 0 the packaged gate on unsmoothed votes (the reference)."""
+    rows = []
+    for kind in SMOOTHINGS:
+        smooth = {name: {**s, "probs": smoothed(s, kind)} for name, s in streams.items()}
+        for cand in [c for c in candidates(packaged_config("default").decision, SMOOTHING_GRID)]:
+            per = {}
+            for name, s in smooth.items():
+                config = _config(str(s["dataset"]), str(s["montage"]))
+                safe = config.terrains.index(config.safety.safe_mode) if config.safety.safe_mode else 0
+                per[name] = score_candidate(s, dataclasses.replace(config.decision, **{
+                    k: getattr(cand, k) for k in SMOOTHING_GRID}), config.terrains, safe)  # fmt: skip
+            mean = {k: float(np.nanmean([p[k] for p in per.values()])) for k in next(iter(per.values()))}
+            params = {"smoothing": kind, **{k: getattr(cand, k) for k in SMOOTHING_GRID}}
+            rows.append({"params": params, "folds": per, "mean": mean})
+    packaged = packaged_config("default").decision
+    ref = next(i for i, r in enumerate(rows) if r["params"] == {"smoothing": "none", **{
+        k: getattr(packaged, k) for k in SMOOTHING_GRID}})  # fmt: skip
+    return [rows[ref], *rows[:ref], *rows[ref + 1 :]]
+
+
 def candidates(base: DecisionConfig, grid: Mapping[str, Sequence[Any]] = GRID) -> list[DecisionConfig]:
     """Every combination of ``grid`` over ``base`` (the manual keys stay ``base``'s); without contact
     timing, the :data:`CONTACT_KEYS` take their first value only (they do not act)."""
@@ -184,6 +241,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     r.add_argument("--test", required=True)
     r.add_argument("--train", required=True, help="comma-separated training participants")
     r.add_argument("--out", required=True)
+    m = sub.add_parser("smoothing", help="replay the packaged gate on smoothed votes (SMOOTHINGS)")
+    m.add_argument("streams", nargs="+")
+    m.add_argument("--markdown", metavar="PATH", help="also write the table of every row here")
     s = sub.add_parser("sweep", help="replay every candidate gate on recorded streams")
     s.add_argument("streams", nargs="+")
     s.add_argument("--json", metavar="PATH", help="also write every row here")
@@ -196,6 +256,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{args.out}: {got['labels'].size} ticks in {time.monotonic() - t0:.0f} s")
         return 0
     streams = {Path(f).stem: _load(f) for f in args.streams}
+    if args.cmd == "smoothing":
+        rows = smoothing_sweep(streams)
+        best = choose(rows)
+        for i, row in enumerate(rows):
+            print(_line(i, row, best, best))
+        if args.markdown:
+            Path(args.markdown).write_text("\n".join(markdown_table(rows, best)) + "\n", encoding="utf-8")
+        return 0
     rows = sweep(streams, REFERENCE, GRID)
     best, anyhow = choose(rows, contact_only=True), choose(rows)
     for i, row in enumerate(rows):

@@ -81,3 +81,43 @@ def test_sweep_puts_the_reference_first_and_averages_the_folds(tmp_path: Any) ->
     )
     assert (tmp_path / "rows.json").exists()
     assert len(md.read_text().splitlines()) == 2 + 1 + len(gate_sweep.candidates(gate_sweep.REFERENCE))
+
+
+def test_ema_smoothing_matches_a_first_order_filter() -> None:
+    from scipy.signal import lfilter
+
+    s = stream(2)
+    got = gate_sweep.smoothed(s, "ema:0.2")
+    a = 1.0 - np.exp(-1.0 / (33.0 * 0.2))
+    p = s["probs"].astype(np.float64)
+    # y[i] = (1 − a) y[i−1] + a x[i], started at y[0] = x[0]: lfilter with the initial condition
+    ref, _ = lfilter([a], [1.0, -(1.0 - a)], p[1:], axis=0, zi=((1.0 - a) * p[0])[None, :])
+    assert np.allclose(got[0], p[0]) and np.allclose(got[1:], ref)
+    assert np.array_equal(gate_sweep.smoothed(s, "none"), p)
+
+
+def test_step_smoothing_is_the_mean_since_the_last_contact() -> None:
+    s = stream(3)
+    s["contacts"] = np.zeros(s["labels"].size, dtype=bool)
+    s["contacts"][[10, 25, 100]] = True  # 75 ticks between the last two: longer than the 1 s cap
+    got = gate_sweep.smoothed(s, "step")
+    p = s["probs"].astype(np.float64)
+    assert np.allclose(got[5], p[:6].mean(axis=0))
+    assert np.allclose(got[25], p[10:26].mean(axis=0))  # the contact tick closes its own step
+    assert np.allclose(got[30], p[25:31].mean(axis=0))
+    assert np.allclose(got[90], p[90 - 33 + 1 : 91].mean(axis=0))  # at most 1 s (33 ticks)
+    s["has_contacts"] = np.array(False)
+    assert np.array_equal(gate_sweep.smoothed(s, "step"), p)  # no detector: unchanged
+
+
+def test_smoothing_sweep_starts_from_the_packaged_gate_on_raw_votes() -> None:
+    rows = gate_sweep.smoothing_sweep({"a": stream(0)})
+    n = len(gate_sweep.SMOOTHINGS) * np.prod([len(v) for v in gate_sweep.SMOOTHING_GRID.values()])
+    assert len(rows) == n
+    assert rows[0]["params"] == {"smoothing": "none", "confidence_threshold": 0.5, "switch_ticks": 3,
+                                 "min_dwell_s": 0.5}  # fmt: skip
+    heavy = next(r for r in rows if r["params"]["smoothing"] == "ema:0.35" and r["params"]["switch_ticks"] == 3
+                 and r["params"]["confidence_threshold"] == 0.5 and r["params"]["min_dwell_s"] == 0.5)  # fmt: skip
+    # smoothing the noisy votes removes false switches and delays the changes
+    assert heavy["mean"]["false_switches_per_min_steady"] < rows[0]["mean"]["false_switches_per_min_steady"]
+    assert heavy["mean"]["latency_s_median"] > rows[0]["mean"]["latency_s_median"]
