@@ -232,6 +232,52 @@ def heldout_block(runs: Sequence[Run], files: Files) -> list[str]:
     return table(header, rows)
 
 
+#: The change figures of :func:`switching_block`: (figure, net, path in the net's entry, fraction?).
+SWITCHING_FIELDS = (
+    ("transitional accuracy, int8 votes (%)", None, "heldout.transition_accuracy", True),
+    ("the same without GVF inputs (no_gvf, %)", "no_gvf", "heldout.transition_accuracy", True),
+    ("gate: false switches per minute, steady state", None, "gate.transitions.false_switches_per_min_steady", False),
+    ("gate: false switches per minute, within 1 s of a change", None,
+     "gate.transitions.false_switches_per_min_transition", False),
+    ("gate: changes decided by the 2nd foot contact (%)", None, "gate.transitions.by_second_contact", True),
+    ("the same without GVF inputs (no_gvf, %)", "no_gvf", "gate.transitions.by_second_contact", True),
+    ("gate: changes decided within 0.5 s (%)", None, "gate.transitions.within_0_5_s", True),
+    ("gate: changes never reached (%)", None, "gate.transitions.never_reached", True),
+    ("gate: median latency of a change (s)", None, "gate.transitions.latency_s_median", False),
+)  # fmt: skip
+
+
+def _both(summary: Any, fraction: bool, split: bool) -> str:
+    """A summary's mean over all participants, and over the never-used ones where the run had any
+    development participants: "2.25 / 1.10"."""
+    if not isinstance(summary, Mapping):
+        return "–"
+    k = 100.0 if fraction else 1.0
+    out = []
+    for key in ("mean", "mean_never_used") if split else ("mean",):
+        v = _num(summary.get(key))
+        out.append(f"{k * v:.1f}" if fraction and math.isfinite(v) else f"{v:.2f}" if math.isfinite(v) else "–")
+    return " / ".join(out)
+
+
+def switching_block(runs: Sequence[Run], files: Files) -> list[str]:
+    """The README's change figures: the deployed controller on every lopo run (mean over all
+    participants / over those never used for a choice, where some were)."""
+    lopo = [r for r in runs if r.protocol == "lopo"]
+    header = ["figure"]
+    for run in lopo:
+        dev = run.report.get("development") or []
+        header.append(f"{DATASET_TITLES.get(run.dataset, run.dataset)}" + (", all / never used" if dev else ""))
+    rows = []
+    for figure, net, path, fraction in SWITCHING_FIELDS:
+        row = [figure]
+        for run in lopo:
+            entry = run.report["nets"].get(net or run.report.get("deployed_net"))
+            row.append(_both(_get(entry, path), fraction, bool(run.report.get("development"))))
+        rows.append(row)
+    return table(header, rows)
+
+
 #: Figures shown for information under the targets: (figure, the bench.json keys, joined by " / ").
 BENCH_INFO = (
     ("SKC / GVF update / one int8 net / float net (p50, µs)",
@@ -304,6 +350,7 @@ BLOCKS: dict[str, Callable[[Sequence[Run], Files], list[str]]] = {
     "accuracy": accuracy_block,
     "runs": runs_block,
     "heldout": heldout_block,
+    "switching": switching_block,
     "bench": bench_block,
     "bench-all": bench_all_block,
     "demo": demo_block,
