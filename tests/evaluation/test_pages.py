@@ -159,3 +159,21 @@ def test_relative_links_of_the_pages_exist() -> None:
         if not (p.parent / target).exists()
     ]
     assert missing == []
+
+
+def test_switching_table_gives_the_never_used_mean_where_a_run_had_development_participants() -> None:
+    def summary(mean: float, never: float) -> dict[str, float]:
+        return {"mean": mean, "sd": 0.1, "mean_never_used": never, "n_never_used": 1}
+
+    gate = {"transitions": {"false_switches_per_min_steady": summary(2.25, 0.5),
+                            "by_second_contact": summary(0.6, 0.9)}}  # fmt: skip
+    entry = {"heldout": {"transition_accuracy": summary(0.826, 0.9)}, "gate": gate}
+    with_dev = {"protocol": "lopo", "dataset": "hugadb", "deployed_net": "w", "development": ["01"],
+                "nets": {"w": entry, "no_gvf": entry}}  # fmt: skip
+    without = {**with_dev, "dataset": "synthetic", "development": []}
+    lines = pages.switching_block([pages.Run("a/lopo", with_dev), pages.Run("b/lopo", without)], {})
+    assert lines[0] == "| figure | HuGaDB, all / never used | synthetic |"
+    row = {ln.split(" | ")[0].lstrip("| "): ln for ln in lines[2:]}
+    assert row["transitional accuracy, int8 votes (%)"].endswith("| 82.6 / 90.0 | 82.6 |")
+    assert row["gate: false switches per minute, steady state"].endswith("| 2.25 / 0.50 | 2.25 |")
+    assert row["gate: changes never reached (%)"].endswith("| – | – |")  # absent: one dash
