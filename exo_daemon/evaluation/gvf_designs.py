@@ -236,10 +236,15 @@ def markdown(results: dict[str, dict[str, dict[str, float]]], ver: dict[str, dic
             cells += ["reference", "", "", ""]
         else:
             t, b, s = v["diff"]["transitional"], v["diff"]["gate_by_second_contact"], v["diff"]["steady"]
-            if d == "balanced":
-                t, b = v["diff"]["balanced"], v["diff"]["accuracy"]
-            cells += [f"{100 * t[0]:+.1f} ({100 * t[1]:.1f})", f"{100 * b[0]:+.1f} ({100 * b[1]:.1f})",
-                      f"{100 * s[0]:+.1f}", "yes" if v["earns"] else "no"]  # fmt: skip
+            names = ("", "")
+            if d == "balanced":  # its own rule: balanced accuracy, and accuracy, against fresh
+                t, b, names = v["diff"]["balanced"], v["diff"]["accuracy"], ("balanced ", "accuracy ")
+            cells += [
+                f"{names[0]}{100 * t[0]:+.1f} ({100 * t[1]:.1f})",
+                f"{names[1]}{100 * b[0]:+.1f} ({100 * b[1]:.1f})",
+                f"{100 * s[0]:+.1f}",
+                "yes" if v["earns"] else "no",
+            ]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
