@@ -106,19 +106,20 @@ def test_accuracy_table_takes_new_and_missing_keys(tmp_path: Path) -> None:
     root = _tiny(tmp_path, None)
     js = root / "hugadb" / "lopo" / "report.json"
     report = json.loads(js.read_text(encoding="utf-8"))
-    report["nets"]["control"]["heldout"]["transition_latency_s"] = {"mean": 0.4, "sd": 0.1}  # a new key
-    del report["nets"]["input_gvf"]["heldout"]["steady_state_accuracy"]  # a missing one, older reports'
+    report["nets"]["windowed_latent_gvf"]["heldout"]["transition_latency_s"] = {"mean": 0.4, "sd": 0.1}  # new
+    del report["nets"]["no_gvf"]["heldout"]["steady_state_accuracy"]  # a missing one, older reports'
     js.write_text(json.dumps(report), encoding="utf-8")
     out = pages.generate(root)
     text = out[root / "README.md"]
-    assert "| control | 75.3 ± 8.2 |" in text and "| baseline: lda | 88.8 ± 6.6 |" in text
+    assert "| windowed_latent_gvf | 92.3 ± 4.6 |" in text and "| baseline: lda | 88.8 ± 6.6 |" in text
     assert "No `bench.json`" in text
     nulled = json.loads(json.dumps(report))
     nulled["baselines"]["lda"]["accuracy"]["mean"] = None  # null, as NaN is written
     lopo = "\n".join(pages.heldout_block([pages.Run("hugadb/lopo", nulled)], {}))
-    assert "| baseline: lda | – | 74.5 |" in lopo and "| input_gvf | 79.6 ± 7.3 | 63.2 | – |" in lopo
-    assert "| input_gvf | 79.6 ± 7.3 | 63.2 ± 8.3 | — |" in out[root / "hugadb" / "lopo" / "report.md"]
-    del report["nets"]["input_gvf"]["heldout"]["accuracy"]  # one the run's renderer needs
+    assert "| baseline: lda | – | 74.5 |" in lopo and "| no_gvf | 92.2 ± 4.6 | 87.1 | – |" in lopo
+    row = "| no_gvf (`windowed_latent_gvf`, GVF inputs zeroed) | 92.2 ± 4.6 | 87.1 ± 3.6 | — |"
+    assert row in out[root / "hugadb" / "lopo" / "report.md"]
+    del report["nets"]["no_gvf"]["heldout"]["accuracy"]  # one the run's renderer needs
     js.write_text(json.dumps(report), encoding="utf-8")
     with pytest.raises(pages.PageError, match="renderer cannot use it"):
         pages.generate(root)
