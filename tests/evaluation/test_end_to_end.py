@@ -147,7 +147,7 @@ def test_hugadb_without_data_or_exo_hugadb_is_one_line_naming_both(
 # The shipped demo model (trained on simulated participants 11-20) deciding participants it never saw,
 # frozen: no learning and no seed, so this run's figures are fixed by the code and the model. Here they
 # are 82.0 % held out (01 90.7 %, 02 73.3 %) and a gate 80.6 %; docs/results/README.md reports the
-# deployed net held out at 80.8 ± 2.9 % and its gate at 81.0 % (lopo, participants 01-04, whole sessions).
+# deployed net held out at 80.8 ± 3.0 % and its gate at 79.9 % (lopo, participants 01-04, whole sessions).
 # ±5 points: wider than that table's spread across participants, as two participants and one circuit are
 # fewer (01 and 02 differ by 17 points); a change that moves the mean further changes what ships.
 FROZEN_STEPS = 5000  # one circuit of the paper scenario: every terrain, 29 % of it the commonest
