@@ -256,7 +256,9 @@ def _both(summary: Any, fraction: bool, split: bool) -> str:
     out = []
     for key in ("mean", "mean_never_used") if split else ("mean",):
         v = _num(summary.get(key))
-        out.append(f"{k * v:.1f}" if fraction and math.isfinite(v) else f"{v:.2f}" if math.isfinite(v) else "–")
+        out.append(
+            f"{k * v:.1f}" if fraction and math.isfinite(v) else f"{v:.2f}" if math.isfinite(v) else "–"
+        )
     return " / ".join(out)
 
 
@@ -267,7 +269,9 @@ def switching_block(runs: Sequence[Run], files: Files) -> list[str]:
     header = ["figure"]
     for run in lopo:
         dev = run.report.get("development") or []
-        header.append(f"{DATASET_TITLES.get(run.dataset, run.dataset)}" + (", all / never used" if dev else ""))
+        header.append(
+            f"{DATASET_TITLES.get(run.dataset, run.dataset)}" + (", all / never used" if dev else "")
+        )
     rows = []
     for figure, net, path, fraction in SWITCHING_FIELDS:
         row = [figure]
