@@ -113,7 +113,10 @@ def test_the_watchdog_restarts_a_stopped_daemon_and_it_resumes_from_its_checkpoi
     ]
     assert w["main_pid_after"] != w["main_pid_before"]
     assert w["restore"] == "restored", w["restore_reasons"]
-    assert int(w["learner_updates_after"]) >= int(before["learner_updates"]) * 0.5 > 0  # type: ignore[call-overload]
+    # The driver stopped the daemon after a checkpoint holding at least 20 learner updates (it starts
+    # untrained): the restart must bring those back. How many more the daemon reached before the stop
+    # depends on the emulated CPU's speed against the checkpoint interval, so it is not a bound.
+    assert int(w["learner_updates_after"]) >= 20 and int(before["learner_updates"]) >= 20  # type: ignore[call-overload]
     assert any("watchdog" in line.lower() for line in w["journal"])  # type: ignore[union-attr]
 
 
