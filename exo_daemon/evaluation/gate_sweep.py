@@ -29,10 +29,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from exo_daemon.config import Config, DecisionConfig, packaged_config
+from exo_daemon.decision.decider import safe_mode_index
 
 from . import metrics
 from .gating import gate_modes
-from .transitions import STEADY_STATE_S, stepless_indices, transition_metrics
+from .transitions import STEADY_STATE_S, recording_contacts, stepless_indices, transition_metrics
 
 #: The gate the choice starts from (the packaged gate before contact timing), row 0 of every sweep.
 REFERENCE = DecisionConfig(
@@ -65,7 +66,6 @@ def record_fold(
     from . import sources
     from .protocols import frozen_decisions
     from .runner import with_seed
-    from .transitions import recording_contacts
 
     config = _config(dataset, montage)
 
@@ -78,11 +78,20 @@ def record_fold(
     train(run_config, [sensed(p) for p in train_pids], pipe, run_config.training, seed)
     rec = sensed(test)
     probs, _ = frozen_decisions(pipe, rec)
-    contacts = recording_contacts(config, rec.states)
+    return fold_stream(config, dataset, montage, rec.states, rec.labels, probs[pipe.deployed])
+
+
+def fold_stream(
+    config: Config, dataset: str, montage: str, states: NDArray[Any], labels: NDArray[Any],
+    probs: NDArray[np.float32],
+) -> dict[str, NDArray[Any]]:  # fmt: skip
+    """A held-out recording's stream as the sweeps replay it: the int8 probabilities, the labels and
+    the causal foot contacts of its normalized ``states`` (all False without a detector)."""
+    contacts = recording_contacts(config, states)
     return {
-        "probs": probs[pipe.deployed],
-        "labels": np.asarray(rec.labels, dtype=np.int64),
-        "contacts": np.zeros(rec.labels.size, dtype=bool) if contacts is None else contacts,
+        "probs": probs,
+        "labels": np.asarray(labels, dtype=np.int64),
+        "contacts": np.zeros(len(labels), dtype=bool) if contacts is None else contacts,
         "has_contacts": np.array(contacts is not None),
         "rate_hz": np.array(config.loop.rate_hz),
         "dataset": np.array(dataset),
@@ -158,11 +167,11 @@ def smoothing_sweep(streams: Mapping[str, Mapping[str, NDArray[Any]]]) -> list[d
     rows = []
     for kind in SMOOTHINGS:
         smooth = {name: {**s, "probs": smoothed(s, kind)} for name, s in streams.items()}
-        for cand in [c for c in candidates(packaged_config("default").decision, SMOOTHING_GRID)]:
+        for cand in candidates(packaged_config("default").decision, SMOOTHING_GRID):
             per = {}
             for name, s in smooth.items():
                 config = _config(str(s["dataset"]), str(s["montage"]))
-                safe = config.terrains.index(config.safety.safe_mode) if config.safety.safe_mode else 0
+                safe = safe_mode_index(config)
                 per[name] = score_candidate(s, dataclasses.replace(config.decision, **{
                     k: getattr(cand, k) for k in SMOOTHING_GRID}), config.terrains, safe)  # fmt: skip
             mean = {k: float(np.nanmean([p[k] for p in per.values()])) for k in next(iter(per.values()))}
@@ -197,7 +206,7 @@ def sweep(
         per = {}
         for name, s in streams.items():
             config = _config(str(s["dataset"]), str(s["montage"]))
-            safe = config.terrains.index(config.safety.safe_mode) if config.safety.safe_mode else 0
+            safe = safe_mode_index(config)
             per[name] = score_candidate(s, cand, config.terrains, safe)
         mean = {k: float(np.nanmean([p[k] for p in per.values()])) for k in next(iter(per.values()))}
         rows.append({"params": {k: getattr(cand, k) for k in grid}, "folds": per, "mean": mean})

@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from exo_daemon.config import Config, GVFConfig, GVFGroup, packaged_config
+from exo_daemon.decision.decider import safe_mode_index
 from exo_daemon.features.contacts import detect_contacts
 from exo_daemon.gvf.bank import GVFBank
 from exo_daemon.pipeline import Pipeline
@@ -33,9 +34,9 @@ from exo_daemon.state.arrays import Arrays
 from exo_daemon.training import SensedRecording, train
 
 from . import metrics, sources
-from .gate_sweep import score_candidate
+from .gate_sweep import fold_stream, score_candidate
 from .protocols import frozen_decisions
-from .transitions import STEADY_STATE_S, recording_contacts
+from .transitions import STEADY_STATE_S
 
 FloatArray = NDArray[np.float64]
 
@@ -156,23 +157,10 @@ def run_fold(
     pipe = _pipeline(config, held.predictions.shape[1])
     train(config, recs, pipe, opts, 0)
     probs = frozen_decisions(pipe, held)[0][pipe.deployed]
-    stream = gate_stream(config, dataset, montage, held, probs)
+    stream = fold_stream(config, dataset, montage, held.states, held.labels, probs)
     if streams is not None:
         np.savez_compressed(streams / f"{design}_{dataset}_{test}.npz", **stream)  # type: ignore[arg-type]
     return score(config, stream)
-
-
-def gate_stream(
-    config: Config, dataset: str, montage: str, rec: SensedRecording, probs: NDArray[np.float32]
-) -> dict[str, NDArray[Any]]:
-    """A held-out recording's stream as :func:`.gate_sweep.record_fold` records it."""
-    contacts = recording_contacts(config, rec.states)
-    return {
-        "probs": probs, "labels": rec.labels, "rate_hz": np.array(config.loop.rate_hz),
-        "has_contacts": np.array(contacts is not None),
-        "contacts": np.zeros(rec.labels.size, dtype=bool) if contacts is None else contacts,
-        "dataset": np.array(dataset), "montage": np.array(montage),
-    }  # fmt: skip
 
 
 def score(config: Config, stream: dict[str, NDArray[Any]]) -> dict[str, float]:
@@ -180,7 +168,7 @@ def score(config: Config, stream: dict[str, NDArray[Any]]) -> dict[str, float]:
     rate = config.loop.rate_hz
     votes, y = stream["probs"].argmax(axis=1), stream["labels"]
     steady = metrics.steady_state_mask(y, round(STEADY_STATE_S * rate))
-    safe = config.terrains.index(config.safety.safe_mode) if config.safety.safe_mode else 0
+    safe = safe_mode_index(config)
     gate = score_candidate(stream, config.decision, config.terrains, safe)
     return {
         "accuracy": metrics.accuracy(votes, y),
