@@ -56,7 +56,8 @@ def vm(request: pytest.FixtureRequest) -> dict[str, object]:
     assert not run.timed_out, f"the VM hit its timeout; driver log:\n{run.log[-4000:]}"
     assert res.get("ok"), (
         f"driver failed: {res.get('error')}\n{res.get('traceback', '')}\n--- journal ---\n"
-        f"{res.get('journal', '')}\n--- status ---\n{res.get('systemctl_status', '')}\n--- driver log ---\n"
+        f"{res.get('journal', '')}\n--- status ---\n{res.get('systemctl_status', '')}\n"
+        f"--- CAN receivers ---\n{res.get('can_receivers_at_failure', '')}\n--- driver log ---\n"
         f"{run.log[-4000:]}\n--- console ---\n{run.console[-2000:]}"
     )
     return res
@@ -131,6 +132,7 @@ def test_vcan0_down_then_up_is_a_bus_fault_then_recovery(vm: dict[str, object]) 
 def test_error_frames_injected_on_vcan0_drive_bus_off_passive_and_restart(vm: dict[str, object]) -> None:
     e = steps(vm)["error_frames_on_vcan0"]
     assert "CAN_BUS_OFF" in e["busoff_faults"]  # type: ignore[operator]
+    assert "CAN_BUS_OFF: bus state 'bus_off'" in e["busoff_details"]  # type: ignore[operator]
     assert "CAN_BUS_OFF" not in e["after_restarted_faults"]  # type: ignore[operator]
     assert any("error-passive" in d for d in e["passive_details"])  # type: ignore[union-attr]
 

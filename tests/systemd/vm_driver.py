@@ -37,6 +37,7 @@ RESULTS = Path("/exo-results")
 SRC = Path("/root/exo-src")
 VENV = Path("/opt/exo-daemon/venv")
 UNIT = "exo-daemon.service"
+BUS_OFF_FRAME = "CAN_BUS_OFF: bus state 'bus_off'"  # the fault detail of a CAN_ERR_BUSOFF error frame
 T0 = time.monotonic()
 results: dict[str, Any] = {"steps": {}, "ok": False}
 
@@ -177,6 +178,11 @@ def error_frame_socket() -> socket.socket:
 def send_error_frame(s: socket.socket, cls: int, crtl: int = 0) -> None:
     data = bytes([0, crtl, 0, 0, 0, 0, 0, 0])
     s.send(struct.pack("=IB3x8s", 0x20000000 | cls, 8, data))  # CAN_ERR_FLAG | class
+
+
+def can_receivers() -> str:
+    """Diagnostics: the kernel's error-frame receivers on vcan0 (each with its ``matches``) and CAN stats."""
+    return sh("cat /proc/net/can/rcvlist_err /proc/net/can/stats", check=False, quiet=True)
 
 
 def varlib() -> str:
@@ -352,14 +358,22 @@ def main() -> None:
         recovered_in_s=round(time.monotonic() - t_up, 1),
     )
 
-    # 6. error frames injected on vcan0 (CAN_ERR_BUSOFF, then CAN_ERR_RESTARTED; CRTL passive)
+    # 6. error frames injected on vcan0 (CAN_ERR_BUSOFF, then CAN_ERR_RESTARTED; CRTL passive). The feed
+    # waits meanwhile: on the emulated CPU the daemon's receive thread falls behind the simulator's
+    # ~500 frames/s, and the restarted daemon's first ticks take seconds: an error frame the kernel did
+    # hand to the daemon's socket (/proc/net/can/rcvlist_err counts them) has shown up in its status
+    # only after two more were sent, 10 s later. So each is resent every 5 s, for up to 90 s.
+    sim.send_signal(signal.SIGSTOP)
+    time.sleep(2)
+    results["can_receivers_before_error_frames"] = can_receivers()
     es = error_frame_socket()
     t = time.monotonic()
     off, n_off = inject_until(
         "CAN_BUS_OFF from an error frame",
         lambda: send_error_frame(es, 0x40),  # CAN_ERR_BUSOFF
-        lambda: next((d for d in listener.statuses_since(t) if "CAN_BUS_OFF" in d["faults"]), None),
-        timeout=30,
+        # the error frame's bus-off, not a link problem's "down"
+        lambda: next((d for d in listener.statuses_since(t) if BUS_OFF_FRAME in d["fault_details"]), None),
+        timeout=90,
     )
     time.sleep(1.5)
     t = time.monotonic()
@@ -367,7 +381,7 @@ def main() -> None:
         "recovery after CAN_ERR_RESTARTED",
         lambda: send_error_frame(es, 0x100),  # CAN_ERR_RESTARTED
         lambda: next((d for d in listener.statuses_since(t + 1.5) if "CAN_BUS_OFF" not in d["faults"]), None),
-        timeout=30,
+        timeout=90,
     )
     t = time.monotonic()
     passive, n_passive = inject_until(
@@ -377,10 +391,12 @@ def main() -> None:
             (d for d in listener.statuses_since(t) if any("error-passive" in x for x in d["fault_details"])),
             None,
         ),
-        timeout=30,
+        timeout=90,
     )
     send_error_frame(es, 0x04, 0x40)  # CAN_ERR_CRTL_ACTIVE: back to error-active
     es.close()
+    results["can_receivers_after_error_frames"] = can_receivers()
+    sim.send_signal(signal.SIGCONT)
     step(
         "error_frames_on_vcan0",
         busoff_faults=off["faults"],
@@ -439,6 +455,7 @@ if __name__ == "__main__":
             )
             results["systemctl_status"] = sh(f"systemctl status {UNIT} --no-pager -l", check=False)
             results["varlib_at_failure"] = varlib()
+            results["can_receivers_at_failure"] = can_receivers()
             # a crashed daemon: the kernel's segfault line names the library and offset
             results["kernel_log"] = sh("dmesg | grep -v -i -E 'audit|9p' | tail -n 60", check=False)
             results["unit_journal"] = sh(f"journalctl -u {UNIT} --no-pager -o cat | tail -n 80", check=False)

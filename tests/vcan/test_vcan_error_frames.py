@@ -62,7 +62,7 @@ def test_injected_error_frames_drive_bus_off_passive_and_restart() -> None:
         assert ingest.core.errors.bus_off_count == 1 and ingest.core.errors.restarts == 1
 
 
-def test_vcan0_down_is_the_bus_down_and_up_recovers() -> None:
+def test_vcan0_down_is_the_bus_down_and_up_recovers_and_takes_error_frames_again() -> None:
     with CanIngest(CFG, reopen_after_s=0.2) as ingest:
         assert state_becomes(ingest, "active") == "active"
         subprocess.run(["ip", "link", "set", "vcan0", "down"], check=True)
@@ -73,3 +73,5 @@ def test_vcan0_down_is_the_bus_down_and_up_recovers() -> None:
             subprocess.run(["ip", "link", "set", "vcan0", "up"], check=True)
         assert state_becomes(ingest, "active") == "active"
         assert ingest.problem() == ""
+        inject(CAN_ERR_BUSOFF)  # the reopened socket takes error frames again
+        assert state_becomes(ingest, "bus_off") == "bus_off"
